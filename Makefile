@@ -1,0 +1,47 @@
+# Two commands on a fresh machine: `make demo` and `make test` (see README).
+# Set-up is idempotent: the venv is rebuilt only when pyproject.toml or this file change,
+# the export is skipped while models/manifest.json matches, downloads are cached.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.deps-stamp
+CACHE ?= $(HOME)/.cache/edge_app
+VTEST := $(CACHE)/data/vtest.avi
+
+.PHONY: setup models data test demo bench clean config-defaults
+
+$(STAMP): pyproject.toml Makefile
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --disable-pip-version-check -e '.[robot,export,dev]'
+	# ultralytics is needed only to unpickle the YOLO checkpoint in the export step: its
+	# torchvision/opencv-python requirements would break the CPU torch and the headless
+	# OpenCV, so it comes without dependencies (export/detector.py adds torchvision metadata).
+	# trackeval likewise pulls opencv-python; its other dependencies are listed here.
+	$(BIN)/python -m pip install -q --disable-pip-version-check --no-deps \
+	    ultralytics==8.4.190 ultralytics-thop==2.2.3 trackeval==1.3.0
+	$(BIN)/python -m pip install -q --disable-pip-version-check tabulate==0.10.0 pycocotools==2.0.11
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+models: setup
+	$(BIN)/edge-app export
+
+data: setup
+	@$(BIN)/python -c "from export.data import vtest_path; print('vtest:', vtest_path('$(CACHE)'))"
+
+test: models data
+	$(BIN)/python -m pytest -q
+
+demo: models data
+	$(BIN)/edge-app run --source $(VTEST) --out out/demo --save-video
+	@echo "frames.jsonl lines: $$(wc -l < out/demo/frames.jsonl)"
+
+config-defaults: setup
+	$(BIN)/edge-app config --dump-defaults > config/default.yaml
+
+clean:
+	rm -rf $(VENV) models out
+
+-include mk/*.mk

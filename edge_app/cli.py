@@ -1,0 +1,263 @@
+"""``edge-app``: parses arguments and config, then calls the library / runtime.
+
+Commands: run, profile, serve, export, record, eval {mot,groups,target,scenes}, scenes make,
+config. Errors the user can fix (config, model, source) print one line and exit 2.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from edge_app.config import ConfigError, dump_defaults, load_config
+
+log = logging.getLogger("edge_app")
+
+
+def _config(args, overrides: dict | None = None):
+    return load_config(getattr(args, "config", None), overrides)
+
+
+def _print_json_or_table(figures: dict, table: str, json_path: str | None) -> None:
+    print(table)
+    if json_path:
+        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(json_path).write_text(json.dumps(figures, indent=2) + "\n")
+        print(f"wrote {json_path}")
+
+
+# --------------------------------------------------------------------------- commands
+
+def cmd_run(args) -> int:
+    from edge_app.runtime.pipeline import run_pipeline
+
+    over = {}
+    if args.tracker:
+        over["tracking"] = {"tracker": args.tracker}
+    if args.target is not None:
+        over["reid"] = {"target_id": args.target}
+    cfg = _config(args, over)
+    summary = run_pipeline(cfg, args.source or cfg.source.uri, args.out, args.max_frames,
+                           args.save_video or cfg.outputs.save_video, args.record)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def cmd_profile(args) -> int:
+    from edge_app.runtime.pipeline import format_profile, profile_pipeline
+
+    cfg = _config(args)
+    report = profile_pipeline(cfg, args.source or cfg.source.uri, args.frames, args.warmup, args.json)
+    print(format_profile(report))
+    if args.json:
+        print(f"wrote {args.json}")
+    return 0
+
+
+def cmd_serve(args) -> int:
+    from edge_app.runtime.service import serve
+
+    cfg = _config(args)
+    return serve(cfg, args.config)
+
+
+def cmd_export(args) -> int:
+    try:
+        from export.run import run_export
+    except ImportError as e:
+        print(f"edge-app export needs the export extra (pip install 'edge-app[export]'): {e}", file=sys.stderr)
+        return 2
+    over = {"export": {"models_dir": args.models_dir}} if args.models_dir else {}
+    if args.imgsz:
+        over["detector"] = {"imgsz": args.imgsz}
+    cfg = _config(args, over)
+    manifest = run_export(cfg, force=args.force, only=args.only)
+    for k, v in manifest.get("report", {}).items():
+        print(f"{k}: {v}")
+    for m in manifest["models"]:
+        par = m.get("fp16_parity")
+        extra = ""
+        if par:
+            extra = "  fp16 parity: " + ", ".join(f"{k}={v}" for k, v in par.items() if not isinstance(v, dict))
+        print(f"  {m['file']:40s} {m['sha256'][:12]}  {m.get('bytes', 0) / 1e6:6.1f} MB{extra}")
+    print(f"manifest: {Path(cfg.export.models_dir) / 'manifest.json'}")
+    return 0
+
+
+def cmd_record(args) -> int:
+    from edge_app.sources import open_source
+    from edge_app.sources.recording import FrameRecorder
+
+    cfg = _config(args)
+    n = 0
+    with open_source(args.source or cfg.source.uri, cfg.source) as src, FrameRecorder(args.out) as rec:
+        for frame in src:
+            rec.write(frame)
+            n += 1
+            if args.max_frames and n >= args.max_frames:
+                break
+    print(f"recorded {n} frames to {args.out} (skipped {src.skipped} unreadable)")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    cfg = _config(args)
+    if args.what == "mot":
+        from edge_app.eval.mot import eval_mot, format_mot_table
+
+        figures = eval_mot(args.seq, args.tracker, cfg.tracking, json_path=None)
+        _print_json_or_table(figures, format_mot_table(figures), args.json)
+    elif args.what == "groups":
+        from edge_app.eval.groups import eval_groups, format_groups_table
+
+        figures = eval_groups(args.scene, args.method, args.camera, cfg, json_path=None)
+        _print_json_or_table(figures, format_groups_table(figures), args.json)
+    elif args.what == "target":
+        from edge_app.eval.target import eval_ccf, eval_target_sequence, format_target_table
+
+        if args.ccf:
+            figures = eval_ccf(args.ccf, cfg, cfg.export.models_dir, json_path=None)
+        elif args.sequence:
+            figures = eval_target_sequence(args.sequence, cfg, cfg.export.models_dir)
+        else:
+            print("edge-app eval target: give --ccf DIR or --sequence DIR", file=sys.stderr)
+            return 2
+        _print_json_or_table(figures, format_target_table(figures), args.json)
+    elif args.what == "scenes":
+        from edge_app.eval.scenes import eval_scene, format_scene_table
+
+        figures = eval_scene(args.scene, cfg, tracker=args.tracker)
+        _print_json_or_table(figures, format_scene_table(figures), args.json)
+    return 0
+
+
+def cmd_scenes(args) -> int:
+    from edge_app.eval.scenes import make_scene
+
+    cfg = _config(args)
+    info = make_scene(args.from_dir, args.camera, args.seed, args.out, cfg)
+    print(json.dumps(info, indent=2))
+    return 0
+
+
+def cmd_config(args) -> int:
+    if args.dump_defaults:
+        sys.stdout.write(dump_defaults())
+        return 0
+    cfg = _config(args)
+    import dataclasses
+
+    print(json.dumps(dataclasses.asdict(cfg), indent=2))
+    return 0
+
+
+# --------------------------------------------------------------------------- parser
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="edge-app", description=__doc__.splitlines()[0])
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def add_config(sp):
+        sp.add_argument("--config", "-c", help="YAML config (defaults: config/default.yaml values)")
+
+    r = sub.add_parser("run", help="run the pipeline on a source, write frames.jsonl + timing.json")
+    add_config(r)
+    r.add_argument("--source", "-s", help="video, image folder, camera:N, oak, or .mcap recording")
+    r.add_argument("--out", "-o", required=True, help="output folder")
+    r.add_argument("--max-frames", type=int, default=None)
+    r.add_argument("--save-video", action="store_true", help="also write annotated.mp4")
+    r.add_argument("--record", help="also record the raw frames to this .mcap")
+    r.add_argument("--tracker", choices=["sort", "bytetrack", "depth_sort", "appearance"])
+    r.add_argument("--target", type=int, default=None, help="track id of the target person")
+    r.set_defaults(func=cmd_run)
+
+    pr = sub.add_parser("profile", help="per-stage timing table of the pipeline on a source")
+    add_config(pr)
+    pr.add_argument("--source", "-s")
+    pr.add_argument("--frames", type=int, default=100)
+    pr.add_argument("--warmup", type=int, default=5, help="frames excluded from the statistics")
+    pr.add_argument("--json", help="write the report as JSON")
+    pr.set_defaults(func=cmd_profile)
+
+    sv = sub.add_parser("serve", help="run as a systemd service (Type=notify)")
+    sv.add_argument("--config", "-c", default="/etc/edge-app/config.yaml")
+    sv.set_defaults(func=cmd_serve)
+
+    ex = sub.add_parser("export", help="export the models to ONNX (FP32 + FP16) and write the manifest")
+    add_config(ex)
+    ex.add_argument("--models-dir", help="override export.models_dir")
+    ex.add_argument("--imgsz", type=int, help="override detector.imgsz")
+    ex.add_argument("--force", action="store_true", help="export even when the manifest matches")
+    ex.add_argument("--only", nargs="+", choices=["detector", "embedder", "ocbp"])
+    ex.set_defaults(func=cmd_export)
+
+    rc = sub.add_parser("record", help="record a source's raw frames (colour, depth, intrinsics) to MCAP")
+    add_config(rc)
+    rc.add_argument("--source", "-s")
+    rc.add_argument("--out", "-o", required=True, help="output .mcap")
+    rc.add_argument("--max-frames", type=int, default=None)
+    rc.set_defaults(func=cmd_record)
+
+    ev = sub.add_parser("eval", help="evaluation: mot | groups | target | scenes")
+    evs = ev.add_subparsers(dest="what", required=True)
+    m = evs.add_parser("mot", help="CLEAR MOT / IDF1 / HOTA on MOT15 sequences")
+    add_config(m)
+    m.add_argument("--seq", nargs="+", required=True, help="MOT15 sequence folders (det/, gt/)")
+    m.add_argument("--tracker", default="sort", help="sort|bytetrack|depth_sort|appearance, or file")
+    m.add_argument("--json")
+    g = evs.add_parser("groups", help="group detection P/R/F1 and group tracking on ETH/UCY")
+    add_config(g)
+    g.add_argument("--scene", required=True, help="folder with obsmat.txt and groups.txt")
+    g.add_argument("--method", default="regroup", choices=["regroup", "regroup-metric", "ncuts", "stsc"])
+    g.add_argument("--camera", default="still", choices=["still", "moving"])
+    g.add_argument("--json")
+    t = evs.add_parser("target", help="target re-ID: ccf one-class protocol or success rate")
+    add_config(t)
+    t.add_argument("--ccf", help="folder of pNN.jpg / nNN-XX.jpg crops")
+    t.add_argument("--sequence", help="a made scene or a sequence with a target annotation")
+    t.add_argument("--json")
+    sc = evs.add_parser("scenes", help="the whole pipeline on a made benchmark scene")
+    add_config(sc)
+    sc.add_argument("--scene", required=True)
+    sc.add_argument("--tracker", default=None)
+    sc.add_argument("--json")
+    ev.set_defaults(func=cmd_eval)
+
+    scn = sub.add_parser("scenes", help="benchmark scenes")
+    scs = scn.add_subparsers(dest="scenes_cmd", required=True)
+    mk = scs.add_parser("make", help="render a scene from ETH/UCY trajectories")
+    add_config(mk)
+    mk.add_argument("--from", dest="from_dir", required=True, help="scene folder (obsmat.txt, groups.txt)")
+    mk.add_argument("--camera", default="still", choices=["still", "following"])
+    mk.add_argument("--seed", type=int, default=0)
+    mk.add_argument("--out", required=True)
+    scn.set_defaults(func=cmd_scenes)
+
+    cf = sub.add_parser("config", help="print the effective config, or the defaults as YAML")
+    add_config(cf)
+    cf.add_argument("--dump-defaults", action="store_true")
+    cf.set_defaults(func=cmd_config)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    from edge_app.inference.manifest import ModelError
+    from edge_app.sources.base import SourceError
+
+    try:
+        return int(args.func(args) or 0)
+    except (ConfigError, ModelError, SourceError) as e:
+        print(f"edge-app {args.command}: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,52 @@
+"""Settings of the ONNX Runtime sessions, the pose detector and the re-ID embedder."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from edge_app.config import ConfigError, param
+
+PROVIDERS = ["tensorrt", "cuda", "cpu"]
+
+
+@dataclass
+class InferenceSettings:
+    providers: list[str] = param(["tensorrt", "cuda", "cpu"],
+                                 "provider preference; those the installed onnxruntime lacks are skipped")
+    cache_dir: str = param("~/.cache/edge_app/trt", "TensorRT engine and timing cache folder")
+    trt_fp16: bool = param(True, "TensorRT builds FP16 engines from the FP32 graph (trt_fp16_enable)")
+    trt_workspace_mb: int = param(1024, "TensorRT builder workspace", min=64)
+    intra_op_threads: int = param(2, "CPU threads per session (0 = onnxruntime's default)", min=0)
+    warmup_runs: int = param(1, "inferences run at session creation to prove it works", min=1)
+    verify_sha256: bool = param(True, "check each model file's sha256 against models/manifest.json")
+
+    def validate(self):
+        for p in self.providers:
+            if p not in PROVIDERS:
+                raise ConfigError(f"providers: {p!r} is not one of {PROVIDERS}")
+        if not self.providers:
+            raise ConfigError("providers: at least one provider is needed")
+
+
+@dataclass
+class DetectorSettings:
+    model: str = param("yolo11n-pose", "model name in models/manifest.json")
+    imgsz: int = param(640, "letterbox input size (square, multiple of 32)", min=128, max=2048,
+                       source="Ultralytics default")
+    conf_threshold: float = param(0.25, "minimum person score", min=0.0, max=1.0, source="Ultralytics default")
+    iou_threshold: float = param(0.7, "NMS IoU", min=0.0, max=1.0, source="Ultralytics default")
+    max_detections: int = param(300, "upper bound of persons per frame after NMS", min=1)
+    min_box_px: float = param(2.0, "boxes thinner than this are dropped", min=0.0)
+
+    def validate(self):
+        if self.imgsz % 32:
+            raise ConfigError(f"imgsz: {self.imgsz} is not a multiple of 32")
+
+
+@dataclass
+class EmbedderSettings:
+    enabled: bool = param(True, "compute appearance descriptors (needed by 'appearance', groups, re-ID)")
+    model: str = param("reid-mobilenetv2", "model name in models/manifest.json")
+    input_height: int = param(256, "crop height fed to the CNN", min=32)
+    input_width: int = param(128, "crop width fed to the CNN", min=16)
+    max_batch: int = param(32, "crops per inference call", min=1)
+    min_crop_px: int = param(2, "a box whose clipped crop is thinner than this gets NaN descriptors", min=1)

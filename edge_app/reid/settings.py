@@ -1,0 +1,141 @@
+"""Settings of OCBP target re-identification."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from edge_app.config import ConfigError, param, section
+
+OCBP = "OCBP paper"
+OCBP_CODE = "closest public OCBP code"
+
+
+@dataclass
+class PartSettings:
+    """Six body parts (foreground, head, arms, torso, legs, feet) from keypoints and the box."""
+
+    keypoint_conf: float = param(0.3, "a keypoint counts as seen above this confidence", min=0.0, max=1.0,
+                                 source="design choice (YOLO-pose keypoint confidences)")
+    margin: float = param(0.08, "part rectangles grow by this fraction of the box size on each side",
+                          min=0.0, max=0.5, source="design choice")
+    visible_threshold: float = param(0.3, "a part with visibility below this is masked in attention",
+                                     min=0.0, max=1.0, source="design choice")
+    # Vertical bands [top, bottom] as fractions of the box height, used when keypoints are
+    # missing (e.g. the ccf crops); rough adult proportions.
+    head_band: list[float] = param([0.0, 0.18], "head band without keypoints", source="anthropometry")
+    arms_band: list[float] = param([0.15, 0.58], "arms band without keypoints", source="anthropometry")
+    torso_band: list[float] = param([0.15, 0.55], "torso band without keypoints", source="anthropometry")
+    legs_band: list[float] = param([0.5, 0.9], "legs band without keypoints", source="anthropometry")
+    feet_band: list[float] = param([0.86, 1.0], "feet band without keypoints", source="anthropometry")
+
+    def validate(self):
+        for name in ("head_band", "arms_band", "torso_band", "legs_band", "feet_band"):
+            b = getattr(self, name)
+            if len(b) != 2 or not 0.0 <= b[0] < b[1] <= 1.0:
+                raise ConfigError(f"{name}: {b!r} must be [top, bottom] with 0 <= top < bottom <= 1")
+
+
+@dataclass
+class MemorySettings:
+    size: int = param(100, "samples per store (positives, negatives)", min=2, source=OCBP)
+    delta_sim: float = param(0.75, "a new sample replaces its most similar stored sample above this "
+                             "visibility-weighted part cosine similarity", min=-1.0, max=1.0, source=OCBP_CODE)
+    beta: float = param(0.1, "probability that a served negative is a pseudo-negative", min=0.0, max=1.0,
+                        source=OCBP)
+    pseudo_sigma: float = param(0.01, "std of the zero-mean Gaussian pseudo-negative part features",
+                                min=0.0, source=OCBP_CODE)
+    managed: bool = param(True, "memory management (replace similar, evict least replaced); false = FIFO "
+                          "(ablation)", source=OCBP)
+
+
+@dataclass
+class ModelSettings:
+    """One-class body-part transformer (numpy, trained online)."""
+
+    d_model: int = param(64, "token width after the input projection", min=8, source="design: step budget")
+    layers: int = param(2, "transformer encoder layers", min=1, max=8, source=OCBP)
+    heads: int = param(2, "attention heads", min=1, max=16, source=OCBP)
+    ffn_mult: int = param(2, "feed-forward width = ffn_mult * d_model", min=1, source="design choice")
+    head_hidden: int = param(32, "hidden units of the MLP on [CLS]", min=1, source="design choice")
+    lr: float = param(1e-3, "AdamW learning rate", min=0.0, source=OCBP_CODE)
+    weight_decay: float = param(1e-2, "AdamW weight decay (decoupled)", min=0.0, source="torch AdamW default")
+    betas: list[float] = param([0.9, 0.999], "AdamW betas", source="torch AdamW default")
+    eps: float = param(1e-8, "AdamW epsilon", min=0.0, source="torch AdamW default")
+    pos_weight: float = param(2.0, "BCE weight of the positive term", min=0.0, source=OCBP_CODE)
+    grad_clip: float = param(1.0, "clip the global gradient norm to this (0 = off)", min=0.0, source=OCBP_CODE)
+    init_std: float = param(0.02, "std of the initial weights", min=0.0, source="design choice (BERT init)")
+    seed: int = param(0, "seed of weight init, sample serving and pseudo-negatives", min=0)
+
+    def validate(self):
+        if self.d_model % self.heads:
+            raise ConfigError(f"d_model: {self.d_model} is not divisible by heads={self.heads}")
+        if len(self.betas) != 2 or not all(0.0 <= b < 1.0 for b in self.betas):
+            raise ConfigError(f"betas: {self.betas!r} must be two numbers in [0, 1)")
+
+
+@dataclass
+class SelectionSettings:
+    mode: str = param("none", "how the target is chosen at start: by the API/CLI only, a fixed track id, "
+                      "or the person nearest the image centre", choices=["none", "id", "nearest_center"])
+    track_id: int = param(0, "mode 'id': the track id to follow", min=0)
+    radius_m: float = param(3.0, "mode 'nearest_center': only people within this distance (m); people with "
+                            "unknown depth qualify when require_depth is false", min=0.0, source="design choice")
+    require_depth: bool = param(False, "mode 'nearest_center': skip people whose distance is unknown")
+
+
+@dataclass
+class TargetSettings:
+    delta_reid: float = param(0.8, "a candidate scoring above this is the target", min=0.0, max=1.0, source=OCBP)
+    confirm_frames: int = param(2, "consecutive scored frames above delta_reid before re-identification "
+                                "(paper: 1; public code asks for several)", min=1, source=OCBP_CODE)
+    min_train_steps: int = param(50, "training steps before the model may re-identify", min=0,
+                                 source="design choice")
+    min_positives: int = param(3, "positive samples before the model may re-identify", min=1,
+                               source="design choice")
+    exclusion: bool = param(True, "ids seen as non-target while the target was visible are never "
+                            "candidates", source=OCBP)
+
+
+@dataclass
+class TransformSettings:
+    """Camera -> robot base (static extrinsics) and the target's Kalman filter."""
+
+    camera_translation: list[float] = param([0.0, 0.0, 1.2], "camera optical centre in the robot base "
+                                            "frame (m)", source="design: camera 1.2 m high")
+    camera_rpy_deg: list[float] = param([-90.0, 0.0, -90.0], "camera optical frame orientation in the base "
+                                        "frame, roll-pitch-yaw (deg); the default is REP-103 optical -> base",
+                                        source="REP 103")
+    process_accel: float = param(1.0, "target filter: white-noise acceleration std (m/s^2)", min=0.0,
+                                 source="design choice (walking person)")
+    measurement_std: float = param(0.15, "target filter: position measurement std (m)", min=0.0,
+                                   source="design choice (RGB-D depth at 1-4 m)")
+    max_coast_s: float = param(3.0, "stop publishing the filtered position after this long unmeasured",
+                               min=0.0, source="design choice")
+
+    def validate(self):
+        if len(self.camera_translation) != 3 or len(self.camera_rpy_deg) != 3:
+            raise ConfigError("camera_translation and camera_rpy_deg need 3 numbers each")
+
+
+@dataclass
+class WorkerSettings:
+    sample_queue: int = param(8, "bounded queue of samples to the trainer (oldest dropped)", min=1)
+    train_steps_per_sample: int = param(4, "training steps run per new sample", min=1, source="design choice")
+    max_train_hz: float = param(50.0, "upper bound of training steps per second", min=0.1,
+                                source="design: leave CPU to the main loop")
+    snapshot_every: int = param(5, "publish a weight snapshot every N steps", min=1)
+    blas_threads: int = param(1, "BLAS / ORT threads in each worker", min=1)
+    restart_backoff_s: float = param(0.5, "first restart delay of a dead worker (doubles, max 30 s)", min=0.0)
+    scorer: str = param("numpy", "re-ID scoring backend (bench/reid.py measures both)",
+                        choices=["numpy", "onnxruntime"])
+
+
+@dataclass
+class ReIDSettings:
+    enabled: bool = param(True, "run target re-identification")
+    parts: PartSettings = section(PartSettings, "body-part regions and visibility")
+    memory: MemorySettings = section(MemorySettings, "memory manager (two stores)")
+    model: ModelSettings = section(ModelSettings, "one-class body-part transformer")
+    selection: SelectionSettings = section(SelectionSettings, "target selection")
+    target: TargetSettings = section(TargetSettings, "target state machine")
+    transform: TransformSettings = section(TransformSettings, "3-D target in the map frame")
+    workers: WorkerSettings = section(WorkerSettings, "training and re-ID worker threads")

@@ -1,0 +1,98 @@
+"""A thread that reads a source continuously and keeps only its newest frame.
+
+The main loop takes the newest frame when it is ready for one; every frame the source
+delivered that the loop never took is counted as dropped (never queued up). A file source
+in realtime mode is replayed at its own frame rate (``pace_fps``) so it behaves like a
+camera.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Optional
+
+log = logging.getLogger(__name__)
+
+
+class LatestFrameGrabber:
+    """Owns ``source.read()`` in a thread; ``take()`` hands out the newest unseen frame."""
+
+    def __init__(self, source, pace_fps: Optional[float] = None, clock=time.monotonic):
+        self.source = source
+        self.pace_fps = pace_fps if pace_fps and pace_fps > 0 else None
+        self.clock = clock
+        self._cond = threading.Condition()
+        self._latest = None
+        self._fresh = False
+        self.delivered = 0       # frames the source gave us
+        self.taken = 0           # frames handed to the loop
+        self.ended = False       # the source ended or failed
+        self.error: Optional[BaseException] = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="frame-grabber", daemon=True)
+
+    def start(self) -> "LatestFrameGrabber":
+        self._thread.start()
+        return self
+
+    @property
+    def dropped(self) -> int:
+        """Frames overwritten before the loop took them (a pending one is not yet dropped)."""
+        with self._cond:
+            return self.delivered - self.taken - (1 if self._fresh else 0)
+
+    def _run(self) -> None:
+        period = 1.0 / self.pace_fps if self.pace_fps else None
+        next_t = self.clock()
+        try:
+            while not self._stop.is_set():
+                frame = self.source.read()
+                if frame is None:
+                    break
+                if not frame.t_capture:
+                    frame.t_capture = self.clock()
+                with self._cond:
+                    self._latest = frame
+                    self._fresh = True
+                    self.delivered += 1
+                    self._cond.notify_all()
+                if period is not None:
+                    # replay a file at its own rate: sleep to the next frame's slot
+                    next_t += period
+                    delay = next_t - self.clock()
+                    if delay > 0:
+                        self._stop.wait(delay)
+                    else:
+                        next_t = self.clock()
+        except Exception as e:  # noqa: BLE001 - a vanished device ends the run, reported by the loop
+            self.error = e
+            log.error("source %s failed: %s", getattr(self.source, "name", "?"), e)
+        finally:
+            with self._cond:
+                self.ended = True
+                self._cond.notify_all()
+
+    def take(self, timeout: float):
+        """The newest frame not taken yet; None on timeout or when the source has ended
+        (check ``ended``)."""
+        deadline = self.clock() + timeout
+        with self._cond:
+            while not self._fresh:
+                if self.ended:
+                    return None
+                remaining = deadline - self.clock()
+                if remaining <= 0:
+                    return None
+                self._cond.wait(remaining)
+            self._fresh = False
+            self.taken += 1
+            return self._latest
+
+    def close(self, timeout: float = 2.0) -> bool:
+        """Stop reading; True if the thread ended within ``timeout`` (a read blocked inside a
+        driver may outlive it; the thread is a daemon)."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+        return not self._thread.is_alive()

@@ -1,0 +1,123 @@
+"""An output behind a bounded queue and its own thread.
+
+``submit`` never blocks: when the queue is full (a slow disk, a stuck consumer) the item
+is dropped and counted, so the main loop keeps its rate. ``close`` drains what is queued,
+then closes the sink, waiting at most ``timeout`` seconds.
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from typing import Optional
+
+log = logging.getLogger(__name__)
+
+_STOP = object()
+
+
+class ThreadedOutput:
+    """Subclasses implement ``_write(record, image)`` and ``_close()``; ``_flush()`` is optional.
+    They open their sink first and call ``super().__init__`` last (it starts the thread)."""
+
+    name = "output"
+
+    def __init__(self, queue_size: int = 64, flush_every_s: float = 0.0):
+        self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
+        self.flush_every_s = flush_every_s
+        self.written = 0
+        self.dropped = 0
+        self.errors = 0
+        self.last_error: Optional[str] = None
+        self.write_ms_max = 0.0
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name=f"out-{self.name}", daemon=True)
+        self._thread.start()
+
+    def submit(self, record: dict, image=None) -> bool:
+        """Queue one frame's record (and its BGR image when the output wants one)."""
+        if self._closed:
+            return False
+        try:
+            self._queue.put_nowait((record, image))
+            return True
+        except queue.Full:
+            self.dropped += 1
+            return False
+
+    @property
+    def lag(self) -> int:
+        """Items waiting to be written."""
+        return self._queue.qsize()
+
+    def _run(self) -> None:
+        last_flush = time.monotonic()
+        while True:
+            try:
+                item = self._queue.get(timeout=self.flush_every_s or 0.5)
+            except queue.Empty:
+                item = None
+            if item is _STOP:
+                break
+            if item is not None:
+                t0 = time.perf_counter()
+                try:
+                    self._write(*item)
+                    self.written += 1
+                except Exception as e:  # noqa: BLE001 - one bad write must not kill the output
+                    self.errors += 1
+                    if self.last_error != str(e):
+                        log.error("%s: write failed: %s", self.name, e)
+                    self.last_error = str(e)
+                self.write_ms_max = max(self.write_ms_max, (time.perf_counter() - t0) * 1000.0)
+            now = time.monotonic()
+            if self.flush_every_s and now - last_flush >= self.flush_every_s:
+                self._safe(self._flush)
+                last_flush = now
+        self._safe(self._close)
+
+    def _safe(self, fn) -> None:
+        try:
+            fn()
+        except Exception as e:  # noqa: BLE001
+            self.errors += 1
+            self.last_error = str(e)
+            log.error("%s: %s failed: %s", self.name, fn.__name__, e)
+
+    def close(self, timeout: float = 5.0) -> bool:
+        """Write what is queued, close the sink; True if that finished within ``timeout``."""
+        if not self._closed:
+            self._closed = True
+            deadline = time.monotonic() + timeout
+            while True:
+                try:
+                    self._queue.put(_STOP, timeout=0.05)
+                    break
+                except queue.Full:
+                    if time.monotonic() > deadline:
+                        # drop the oldest to make room for the stop marker
+                        try:
+                            self._queue.get_nowait()
+                            self.dropped += 1
+                        except queue.Empty:
+                            pass
+            self._thread.join(max(0.0, deadline - time.monotonic()))
+        ok = not self._thread.is_alive()
+        if not ok:
+            log.warning("%s: did not finish within %.1f s", self.name, timeout)
+        return ok
+
+    def stats(self) -> dict:
+        return {"written": self.written, "dropped": self.dropped, "errors": self.errors,
+                "lag": self.lag, "write_ms_max": round(self.write_ms_max, 3)}
+
+    # subclasses
+    def _write(self, record: dict, image) -> None:
+        raise NotImplementedError
+
+    def _flush(self) -> None:
+        pass
+
+    def _close(self) -> None:
+        pass

@@ -1,0 +1,103 @@
+"""Annotated video: boxes, skeletons, person ids, group boxes and the target."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from edge_app.runtime.outputs.base import ThreadedOutput
+from edge_app.types import SKELETON, FrameResult
+
+# BGR colours; ids cycle through a fixed palette so one person keeps one colour
+PALETTE = ((230, 159, 0), (86, 180, 233), (0, 158, 115), (240, 228, 66), (0, 114, 178),
+           (213, 94, 0), (204, 121, 167), (120, 120, 255))
+GROUP_COLOUR = (0, 215, 255)
+TARGET_COLOUR = (0, 0, 255)
+KEYPOINT_MIN_CONF = 0.3  # keypoints below this confidence are not drawn (YOLO plots at 0.5)
+
+
+def _colour(pid) -> tuple:
+    return (200, 200, 200) if pid is None else PALETTE[int(pid) % len(PALETTE)]
+
+
+def _pt(x, y) -> tuple:
+    return int(round(x)), int(round(y))
+
+
+def draw(frame_bgr: np.ndarray, result) -> np.ndarray:
+    """A copy of ``frame_bgr`` with ``result`` (FrameResult or its to_json dict) drawn on it."""
+    rec = result.to_json() if isinstance(result, FrameResult) else result
+    img = frame_bgr.copy()
+    scale = max(img.shape[:2]) / 640.0
+    thick = max(1, int(round(2 * scale)))
+    font = 0.5 * scale
+    for g in rec.get("groups", []):
+        x1, y1, x2, y2 = g["box"]
+        cv2.rectangle(img, _pt(x1, y1), _pt(x2, y2), GROUP_COLOUR, thick + 1)
+        cv2.putText(img, f"G{g['id']}", _pt(x1, y2 + 16 * scale), cv2.FONT_HERSHEY_SIMPLEX,
+                    font, GROUP_COLOUR, thick)
+    target = rec.get("target") or {}
+    target_id = target.get("id")
+    for p in rec.get("persons", []):
+        pid = p.get("id")
+        colour = _colour(pid)
+        x1, y1, x2, y2 = p["box"]
+        is_target = target_id is not None and pid == target_id
+        cv2.rectangle(img, _pt(x1, y1), _pt(x2, y2), TARGET_COLOUR if is_target else colour,
+                      thick * (3 if is_target else 1))
+        kpts = p.get("keypoints")
+        if kpts:
+            for a, b in SKELETON:
+                if kpts[a][2] >= KEYPOINT_MIN_CONF and kpts[b][2] >= KEYPOINT_MIN_CONF:
+                    cv2.line(img, _pt(*kpts[a][:2]), _pt(*kpts[b][:2]), colour, thick)
+            for x, y, c in kpts:
+                if c >= KEYPOINT_MIN_CONF:
+                    cv2.circle(img, _pt(x, y), thick + 1, colour, -1)
+        label = "" if pid is None else f"{pid}"
+        if p.get("group") is not None:
+            label += f" G{p['group']}"
+        if is_target:
+            label += f" TARGET {target.get('state', '')}"
+        if label:
+            cv2.putText(img, label.strip(), _pt(x1, y1 - 4 * scale), cv2.FONT_HERSHEY_SIMPLEX,
+                        font, TARGET_COLOUR if is_target else colour, thick)
+    if rec.get("crowded"):
+        cv2.putText(img, "CROWDED", _pt(8 * scale, 24 * scale), cv2.FONT_HERSHEY_SIMPLEX,
+                    font * 1.5, (0, 0, 255), thick)
+    return img
+
+
+class VideoOutput(ThreadedOutput):
+    """Writes ``annotated.mp4``; the writer opens on the first frame (its size)."""
+
+    name = "video"
+    wants_image = True
+
+    def __init__(self, path: str | Path, fps: float, fourcc: str = "mp4v", queue_size: int = 64):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.fps = float(fps)
+        self.fourcc = fourcc
+        self._writer = None
+        self._size = None
+        super().__init__(queue_size, 0.0)
+
+    def _write(self, record: dict, image) -> None:
+        if image is None:
+            return
+        if self._writer is None:
+            h, w = image.shape[:2]
+            self._size = (w, h)
+            self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*self.fourcc),
+                                           self.fps, self._size)
+            if not self._writer.isOpened():
+                self._writer = None
+                raise RuntimeError(f"{self.path}: OpenCV cannot open a {self.fourcc} video writer")
+        if (image.shape[1], image.shape[0]) != self._size:
+            image = cv2.resize(image, self._size)
+        self._writer.write(draw(image, record))
+
+    def _close(self) -> None:
+        if self._writer is not None:
+            self._writer.release()

@@ -1,0 +1,56 @@
+"""Live ZeroMQ PUB stream of results for the follow controller and other processes.
+
+Each message has two frames: the topic (``<prefix>/frame`` with the whole frames.jsonl
+record, ``<prefix>/target`` with ``{"frame", "t", "target"}``) and the JSON body. Subscribe
+by topic prefix. Sends never block: ZeroMQ drops beyond ``hwm`` per subscriber and an
+absent subscriber costs nothing.
+"""
+from __future__ import annotations
+
+import json
+
+import zmq
+
+from edge_app.runtime.outputs.base import ThreadedOutput
+
+
+class ZmqPublisher(ThreadedOutput):
+    name = "zmq"
+    wants_image = False
+
+    def __init__(self, endpoint: str, topic: str = "edge_app", hwm: int = 10,
+                 queue_size: int = 64, context: zmq.Context | None = None):
+        self._ctx = context or zmq.Context.instance()
+        self._sock = self._ctx.socket(zmq.PUB)
+        self._sock.setsockopt(zmq.SNDHWM, hwm)
+        self._sock.setsockopt(zmq.LINGER, 0)
+        try:
+            self._sock.bind(endpoint)
+        except zmq.ZMQError as e:
+            self._sock.close()
+            raise ValueError(f"outputs.zmq_endpoint {endpoint!r}: cannot bind ({e})") from None
+        self.endpoint = self._sock.getsockopt_string(zmq.LAST_ENDPOINT)
+        self.topic_frame = f"{topic}/frame".encode()
+        self.topic_target = f"{topic}/target".encode()
+        self.not_sent = 0
+        super().__init__(queue_size, 0.0)
+
+    def _send(self, topic: bytes, body: dict) -> None:
+        try:
+            self._sock.send_multipart([topic, json.dumps(body, separators=(",", ":")).encode()],
+                                      flags=zmq.NOBLOCK)
+        except zmq.Again:
+            self.not_sent += 1
+
+    def _write(self, record: dict, image) -> None:
+        self._send(self.topic_frame, record)
+        self._send(self.topic_target, {"frame": record.get("frame"), "t": record.get("t"),
+                                       "target": record.get("target")})
+
+    def _close(self) -> None:
+        self._sock.close(linger=0)
+
+    def stats(self) -> dict:
+        d = super().stats()
+        d["not_sent"] = self.not_sent
+        return d

@@ -1,0 +1,70 @@
+"""Settings of the main loop, the workers, the service and the outputs."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Union
+
+from edge_app.config import ConfigError, param
+
+
+@dataclass
+class RuntimeSettings:
+    rate_hz: float = param(5.0, "main loop rate", min=0.1, max=200.0, source="design: 5 Hz")
+    log_every_s: float = param(10.0, "period of the one-line status log (0 = never)", min=0.0)
+    realtime: Union[bool, str] = param(
+        "auto", "frame policy: true = grab the newest frame each tick, older ones are dropped and "
+        "counted (live sources; a file is replayed at its own fps); false = read every frame in "
+        "order, never drop (files: demo, eval); auto = true for camera:N/oak, false for files",
+        choices=["auto", True, False])
+    pace_ordered: bool = param(False, "with realtime false, also hold the loop to rate_hz "
+                               "(false: a file is processed as fast as the stages allow)")
+    timing_window: int = param(20000, "latest samples per stage kept for percentiles "
+                               "(n, mean, std, min, max cover the whole run)", min=10,
+                               source="chosen here (> 1 h at 5 Hz)")
+    frame_wait_s: float = param(1.0, "realtime: how long one wait for a new frame lasts before the "
+                                "loop checks for stop and logs a stall", min=0.01)
+    stall_warn_s: float = param(5.0, "log a warning when no frame arrived for this long", min=0.1)
+    worker_join_timeout_s: float = param(5.0, "on shutdown, wait this long for each worker/output "
+                                         "thread", min=0.0)
+    watchdog_fraction: float = param(0.5, "ping WATCHDOG=1 at this fraction of WatchdogSec",
+                                     min=0.05, max=0.9, source="sd_watchdog_enabled(3): half")
+    status_every_s: float = param(5.0, "period of the systemd STATUS= line", min=0.1)
+    control_endpoint: str = param("tcp://127.0.0.1:5561", "ZeroMQ REP control socket of "
+                                  "`edge-app serve` (set/clear target, status, timing); '' = off")
+    control_in_run: bool = param(False, "also open the control socket in `edge-app run`")
+    control_reply_timeout_s: float = param(2.0, "a set/clear target command waits this long for the "
+                                           "main loop to apply it", min=0.01)
+
+
+@dataclass
+class OutputSettings:
+    jsonl: bool = param(True, "write DIR/frames.jsonl")
+    flush_every_s: float = param(1.0, "at most this much output is lost on a crash", min=0.0)
+    jsonl_max_mb: float = param(0.0, "rotate frames.jsonl to frames.jsonl.1 beyond this size "
+                                "(0 = never; set it for `serve`)", min=0.0)
+    save_video: bool = param(False, "write DIR/annotated.mp4")
+    video_fps: float = param(0.0, "annotated video rate (0 = the source's rate, else rate_hz)", min=0.0)
+    video_fourcc: str = param("mp4v", "OpenCV FourCC of annotated.mp4")
+    dir: str = param("", "`serve` writes here; '' = $STATE_DIRECTORY (systemd) or ./out")
+    queue_size: int = param(64, "frames each output may fall behind before it drops (counted)",
+                            min=1, source="chosen here (~13 s at 5 Hz)")
+    mcap: bool = param(False, "write DIR/results.mcap (results; opens in Foxglove)")
+    mcap_ros2: bool = param(False, "encode the MCAP as ROS 2 messages (CDR, profile ros2) so "
+                            "`ros2 bag` reads it too; false = JSON channels with a JSON schema")
+    mcap_thumbnails: bool = param(False, "add JPEG thumbnails of the frames to the MCAP")
+    thumbnail_width: int = param(320, "thumbnail width in px (height keeps the aspect)", min=16)
+    thumbnail_jpeg_quality: int = param(70, "thumbnail JPEG quality", min=1, max=100)
+    mcap_chunk_kb: int = param(1024, "MCAP chunk size (a crash loses at most one chunk)", min=4)
+    zmq: bool = param(False, "publish results on a ZeroMQ PUB socket")
+    zmq_endpoint: str = param("tcp://127.0.0.1:5560", "ZeroMQ PUB endpoint (bind)")
+    zmq_topic: str = param("edge_app", "topic prefix: frames go out as '<topic>/frame', "
+                           "the target as '<topic>/target'")
+    zmq_hwm: int = param(10, "messages queued per subscriber before ZeroMQ drops", min=1)
+
+    def validate(self):
+        if self.zmq and not self.zmq_endpoint:
+            raise ConfigError("zmq_endpoint: empty while zmq is true")
+        if self.mcap_thumbnails and not self.mcap:
+            raise ConfigError("mcap_thumbnails: true needs mcap: true")
+        if len(self.video_fourcc) != 4:
+            raise ConfigError(f"video_fourcc: {self.video_fourcc!r} is not 4 characters")

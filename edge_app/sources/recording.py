@@ -1,0 +1,147 @@
+"""Raw-frame recordings in MCAP: colour as JPEG, depth as 16-bit PNG, intrinsics, timestamps.
+
+Channels (one message per frame each, ``sequence`` = frame index, log time = capture time):
+``/camera/color`` (encoding ``jpeg``), ``/camera/depth`` (``png16``, millimetres, optional),
+``/camera/info`` (``json``: index, t, intrinsics, depth_scale). A recording is how RGB-D
+behaviour is tested without a camera, and replays deterministically.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Optional
+
+import cv2
+import numpy as np
+
+from edge_app.sources.base import FrameSource, SourceError, check_image
+from edge_app.sources.settings import SourceSettings
+from edge_app.types import Frame, Intrinsics
+
+COLOR, DEPTH, INFO = "/camera/color", "/camera/depth", "/camera/info"
+PROFILE = "edge_app.frames.v1"
+DEPTH_UNIT_M = 0.001  # depth stored as uint16 millimetres
+
+
+class FrameRecorder:
+    """Writes frames to an MCAP file; ``flush_every_s`` bounds what a crash can lose."""
+
+    def __init__(self, path: str | Path, jpeg_quality: int = 90, chunk_bytes: int = 1 << 20):
+        from mcap.writer import Writer
+
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")
+        self._writer = Writer(self._file, chunk_size=chunk_bytes)
+        self._writer.start(profile=PROFILE, library="edge_app")
+        self._ch = {
+            COLOR: self._writer.register_channel(COLOR, "jpeg", 0),
+            DEPTH: self._writer.register_channel(DEPTH, "png16", 0),
+            INFO: self._writer.register_channel(INFO, "json", 0),
+        }
+        self.quality = int(jpeg_quality)
+        self.frames = 0
+        self._closed = False
+
+    def write(self, frame: Frame) -> None:
+        ns = int(round(frame.t * 1e9))
+        ok, jpg = cv2.imencode(".jpg", frame.bgr, [cv2.IMWRITE_JPEG_QUALITY, self.quality])
+        if not ok:
+            raise SourceError(f"{self.path}: frame {frame.index}: JPEG encoding failed")
+        seq = int(frame.index)
+        self._writer.add_message(self._ch[COLOR], log_time=ns, publish_time=ns, sequence=seq, data=jpg.tobytes())
+        if frame.depth is not None:
+            d = np.nan_to_num(frame.depth, nan=0.0, posinf=0.0, neginf=0.0) / DEPTH_UNIT_M
+            mm = np.clip(np.round(d), 0, 65535).astype(np.uint16)
+            ok, png = cv2.imencode(".png", mm)
+            self._writer.add_message(self._ch[DEPTH], log_time=ns, publish_time=ns, sequence=seq, data=png.tobytes())
+        info = {"index": seq, "t": frame.t, "depth_scale": DEPTH_UNIT_M, "has_depth": frame.depth is not None,
+                "intrinsics": None if frame.intrinsics is None else frame.intrinsics.to_dict()}
+        self._writer.add_message(self._ch[INFO], log_time=ns, publish_time=ns, sequence=seq,
+                                 data=json.dumps(info).encode())
+        self.frames += 1
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._writer.finish()
+            self._file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class RecordingSource(FrameSource):
+    """Replays a FrameRecorder file in frame order (deterministic, not paced)."""
+
+    def __init__(self, path: str, settings: SourceSettings):
+        super().__init__()
+        self.path = Path(path)
+        self.name = str(self.path)
+        self.settings = settings
+        if not self.path.is_file():
+            raise SourceError(f"{self.path}: no such recording")
+        self._open()
+
+    def _open(self) -> None:
+        from mcap.reader import make_reader
+
+        self._file = open(self.path, "rb")
+        try:
+            reader = make_reader(self._file)
+            self._messages = reader.iter_messages(topics=[COLOR, DEPTH, INFO], log_time_order=True)
+        except Exception as e:  # noqa: BLE001 - mcap raises several kinds
+            self._file.close()
+            raise SourceError(f"{self.path}: not a readable MCAP recording ({e})") from None
+        self._pending: dict = {}
+        self.fps = None
+
+    def _next_group(self) -> Optional[dict]:
+        """Collect the three messages of the next frame (by sequence number)."""
+        try:
+            for _schema, channel, message in self._messages:
+                parts = self._pending.setdefault(message.sequence, {})
+                parts[channel.topic] = message.data
+                if INFO in parts and COLOR in parts:
+                    info = json.loads(parts[INFO])
+                    if not info.get("has_depth") or DEPTH in parts:
+                        return self._pending.pop(message.sequence)
+        except Exception as e:  # noqa: BLE001 - a truncated file ends the replay where it breaks
+            import logging
+
+            logging.getLogger(__name__).warning("%s: recording ends early (%s)", self.name, e)
+        return None
+
+    def read(self) -> Optional[Frame]:
+        while True:
+            parts = self._next_group()
+            if parts is None:
+                if self.settings.loop and self.delivered:
+                    self._file.close()
+                    self._open()
+                    continue
+                return None
+            info = json.loads(parts[INFO])
+            index = int(info["index"])
+            bgr = cv2.imdecode(np.frombuffer(parts[COLOR], np.uint8), cv2.IMREAD_COLOR)
+            why = check_image(bgr, self.name)
+            if why:
+                self._skip(index, why)
+                continue
+            depth = None
+            if DEPTH in parts:
+                raw = cv2.imdecode(np.frombuffer(parts[DEPTH], np.uint8), cv2.IMREAD_UNCHANGED)
+                if raw is not None and raw.dtype == np.uint16 and raw.shape == bgr.shape[:2]:
+                    depth = raw.astype(np.float32) * np.float32(info.get("depth_scale", DEPTH_UNIT_M))
+                    depth[raw == 0] = np.nan
+            intr = Intrinsics.from_dict(info["intrinsics"]) if info.get("intrinsics") else None
+            self.delivered += 1
+            return Frame(index=index, t=float(info["t"]), bgr=bgr, depth=depth, intrinsics=intr,
+                         t_capture=time.monotonic())
+
+    def close(self) -> None:
+        self._file.close()

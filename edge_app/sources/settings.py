@@ -1,0 +1,19 @@
+"""Settings of the frame sources."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from edge_app.config import param
+
+
+@dataclass
+class SourceSettings:
+    uri: str = param("", "video file, image folder, camera:N, oak, or a .mcap recording")
+    loop: bool = param(False, "restart a file source at its end (soak tests)")
+    depth_dir: str = param("", "image folder source: folder of aligned 16-bit depth PNGs (mm)")
+    intrinsics: str = param("", "image folder source: intrinsics YAML (fx, fy, cx, cy, width, height)")
+    depth_scale: float = param(0.001, "metres per depth PNG unit", min=0.0)
+    camera_width: int = param(1280, "camera:N / oak requested width", min=0)
+    camera_height: int = param(720, "camera:N / oak requested height", min=0)
+    camera_fps: float = param(15.0, "camera:N / oak requested rate", min=0.0)
+    max_read_failures: int = param(30, "consecutive unreadable frames before a file source ends", min=1)

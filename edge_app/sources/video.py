@@ -1,0 +1,65 @@
+"""Video files through OpenCV."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Optional
+
+import cv2
+
+from edge_app.sources.base import FrameSource, SourceError, check_image
+from edge_app.sources.settings import SourceSettings
+from edge_app.types import Frame
+
+
+class VideoSource(FrameSource):
+    """Frames of a video file, timestamped from the container's frame rate."""
+
+    def __init__(self, path: str, settings: SourceSettings):
+        super().__init__()
+        self.path = Path(path)
+        self.name = str(self.path)
+        self.settings = settings
+        if not self.path.is_file():
+            raise SourceError(f"{self.path}: no such video file")
+        self.cap = cv2.VideoCapture(str(self.path))
+        if not self.cap.isOpened():
+            raise SourceError(f"{self.path}: OpenCV cannot open this video")
+        fps = self.cap.get(cv2.CAP_PROP_FPS)
+        self.fps = float(fps) if fps and fps > 0 else None
+        self.frame_count = int(self.cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+        self._index = 0
+        self._failures = 0
+
+    def read(self) -> Optional[Frame]:
+        while True:
+            ok, bgr = self.cap.read()
+            index = self._index
+            if not ok:
+                # OpenCV reports both "end" and "undecodable" as a failed read; past the
+                # known frame count it is the end, otherwise skip up to max_read_failures.
+                if self.frame_count and index < self.frame_count and self._failures < self.settings.max_read_failures:
+                    self._failures += 1
+                    self._index += 1
+                    self._skip(index, "undecodable frame")
+                    continue
+                if self.settings.loop and self.delivered:
+                    self.cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
+                    self._index = 0
+                    ok, bgr = self.cap.read()
+                    if not ok:
+                        return None
+                else:
+                    return None
+            self._index += 1
+            why = check_image(bgr, self.name)
+            if why:
+                self._skip(index, why)
+                continue
+            self._failures = 0
+            self.delivered += 1
+            t = index / self.fps if self.fps else time.monotonic() - self._t0
+            return Frame(index=self.delivered - 1, t=float(t), bgr=bgr, t_capture=time.monotonic())
+
+    def close(self) -> None:
+        self.cap.release()

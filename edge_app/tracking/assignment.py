@@ -1,0 +1,65 @@
+"""Association helpers: IoU matrix, chi-square gates, gated linear assignment."""
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.stats import chi2
+
+EMPTY_MATCHES = np.zeros((0, 2), dtype=np.intp)
+
+
+def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of every box in ``a [N, 4]`` with every box in ``b [M, 4]`` (x1 y1 x2 y2) -> ``[N, M]``."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros((len(a), len(b)))
+    ix1 = np.maximum(a[:, None, 0], b[None, :, 0])
+    iy1 = np.maximum(a[:, None, 1], b[None, :, 1])
+    ix2 = np.minimum(a[:, None, 2], b[None, :, 2])
+    iy2 = np.minimum(a[:, None, 3], b[None, :, 3])
+    inter = np.clip(ix2 - ix1, 0.0, None) * np.clip(iy2 - iy1, 0.0, None)
+    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    union = area_a[:, None] + area_b[None, :] - inter
+    return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
+
+
+@lru_cache(maxsize=None)
+def chi2_gate(dof: int, probability: float) -> float:
+    """Squared-Mahalanobis gate: the ``probability`` quantile of chi-square with ``dof``."""
+    return float(chi2.ppf(probability, dof))
+
+
+def linear_assignment(cost: np.ndarray, max_cost: float | None = None,
+                      feasible: np.ndarray | None = None):
+    """Minimum-cost assignment of rows to columns among feasible pairs.
+
+    A pair is feasible where ``feasible`` is true (default: everywhere) and its cost is
+    finite and ``<= max_cost`` (when given). Infeasible pairs are priced above any feasible
+    assignment so they never displace a feasible match, and dropped from the result.
+    Returns ``(matches [K, 2] (row, col), unmatched_rows, unmatched_cols)``.
+    """
+    cost = np.asarray(cost, dtype=np.float64)
+    n_rows, n_cols = cost.shape
+    if n_rows == 0 or n_cols == 0:
+        return EMPTY_MATCHES, np.arange(n_rows), np.arange(n_cols)
+    ok = np.isfinite(cost)
+    if feasible is not None:
+        ok &= feasible
+    if max_cost is not None:
+        ok &= cost <= max_cost
+    if not ok.any():
+        return EMPTY_MATCHES, np.arange(n_rows), np.arange(n_cols)
+    finite = cost[ok]
+    # Any feasible assignment costs less than one infeasible pair.
+    big = (finite.max() - finite.min() + 1.0) * (min(n_rows, n_cols) + 1) + abs(finite.max())
+    priced = np.where(ok, cost, big)
+    rows, cols = linear_sum_assignment(priced)
+    keep = ok[rows, cols]
+    matches = np.stack([rows[keep], cols[keep]], axis=1).astype(np.intp)
+    unmatched_rows = np.setdiff1d(np.arange(n_rows), matches[:, 0])
+    unmatched_cols = np.setdiff1d(np.arange(n_cols), matches[:, 1])
+    return matches, unmatched_rows, unmatched_cols

@@ -1,0 +1,168 @@
+"""Depth-aware SORT (OCBP ReID step 2): SORT plus each person's camera-frame (x, z).
+
+State ``[u v s r x z | u' v' s' x' z']`` (11-D), constant velocity. Cost of pairing a
+detection with a track is ``-IoU + d^2`` where ``d^2`` is the squared Mahalanobis distance
+of the measured ``(x, z)`` to the track's, and a pair is allowed only with IoU at least
+``iou_threshold`` and ``d^2`` inside the chi-square gate (2 dof). A person without a
+position (``xyz`` NaN: no depth) or a track that never had one is associated on IoU alone,
+as plain SORT; a track gets its (x, z) from its first detection that has one.
+Reporting and deletion follow SORT (``min_hits``, ``max_age``). ``Track.velocity`` is the
+camera-frame ``[vx, NaN, vz]`` in m/s (NaN while the track has no position).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from edge_app.tracking.assignment import chi2_gate, iou_matrix, linear_assignment
+from edge_app.tracking.boxes import uvsr_to_xyxy, xyxy_to_uvsr
+from edge_app.tracking.kalman import KalmanFilter, constant_velocity_model
+from edge_app.tracking.settings import DepthSortSettings
+from edge_app.tracking.sort import SORT_INITIAL_VAR, SORT_MEASUREMENT_VAR, SORT_PROCESS_VAR
+from edge_app.tracking.track_store import TrackRecord, TrackStore, make_track
+from edge_app.tracking.validation import validate_detections
+from edge_app.types import Detections, Frame, Track
+
+XZ = np.array([4, 5])            # state rows of x, z
+XZ_VELOCITY = np.array([9, 10])  # state rows of x', z'
+POSITION_DOF = 2
+
+
+class DepthSortTracker:
+    """``update(detections, frame=None) -> list[Track]``; uses ``detections.xyz``."""
+
+    name = "depth_sort"
+
+    def __init__(self, settings: DepthSortSettings | None = None, min_box_px: float = 1e-3):
+        s = self.settings = settings or DepthSortSettings()
+        self.min_box_px = min_box_px
+        self.kf = KalmanFilter(*constant_velocity_model(6, (0, 1, 2, 4, 5)))
+        self.gate = chi2_gate(POSITION_DOF, s.gate_probability)
+        p2 = s.position_std_m ** 2
+        q2 = s.process_std_m ** 2
+        self._R = np.diag(np.r_[SORT_MEASUREMENT_VAR, p2, p2])
+        self._R_box = self._R[:4, :4]
+        self._R_xz = self._R[4:, 4:]
+        self._H_box = self.kf.H[:4]
+        self._H_xz = self.kf.H[4:]
+        pi2, vi2 = s.position_init_std_m ** 2, s.velocity_init_std_m ** 2
+        self._P0 = np.diag(np.r_[SORT_INITIAL_VAR[:4], pi2, pi2, SORT_INITIAL_VAR[4:], vi2, vi2])
+        # Velocity random walk; the position takes the (dt^2 / 2)^2 = 1/4 share of it (dt = 1 frame).
+        self._Q = np.diag(np.r_[SORT_PROCESS_VAR[:4], q2 / 4, q2 / 4, SORT_PROCESS_VAR[4:], q2, q2])
+        self.reset()
+
+    def reset(self):
+        """Forget every track; the next track is id 1 again."""
+        self._store = TrackStore(self.kf.state_size)
+        self._next_id = 1
+        self._frame_count = 0
+        self._last_t = None
+
+    def _predict(self):
+        st = self._store
+        if not len(st):
+            return
+        st.mean[st.mean[:, 8] + st.mean[:, 2] <= 0, 8] = 0.0
+        st.mean, st.cov = self.kf.predict(st.mean, st.cov, self._Q)
+        for r in st.records:
+            r.age += 1
+            if r.time_since_update > 0:
+                r.hit_streak = 0
+            r.time_since_update += 1
+            r.det_index = None
+        st.keep(np.isfinite(st.mean).all(axis=1))
+
+    def _frame_period(self, frame: Frame | None) -> float:
+        dt = self.settings.frame_period_s
+        if frame is not None:
+            if self._last_t is not None and frame.t > self._last_t:
+                dt = frame.t - self._last_t
+            self._last_t = frame.t
+        return dt
+
+    def update(self, detections: Detections, frame: Frame | None = None) -> list[Track]:
+        validate_detections(detections, self.min_box_px)
+        s = self.settings
+        dt = self._frame_period(frame)
+        self._frame_count += 1
+        self._predict()
+        st = self._store
+        boxes = np.asarray(detections.boxes, dtype=np.float64)
+        n = len(boxes)
+        xz = np.full((n, 2), np.nan)
+        if detections.xyz is not None:
+            xz = np.asarray(detections.xyz, dtype=np.float64)[:, [0, 2]]
+        has_pos = np.isfinite(xz).all(axis=1)
+        track_pos = np.array([r.extra["has_xz"] for r in st.records], dtype=bool)
+
+        iou = iou_matrix(boxes, uvsr_to_xyxy(st.mean[:, :4]))
+        cost = -iou
+        feasible = iou >= s.iou_threshold
+        rows, cols = np.flatnonzero(has_pos), np.flatnonzero(track_pos)
+        if len(rows) and len(cols):
+            d2 = self.kf.mahalanobis_sq(st.mean[cols], st.cov[cols], xz[rows], self._R_xz, self._H_xz).T
+            block = np.ix_(rows, cols)
+            cost[block] += d2
+            feasible[block] &= d2 <= self.gate
+        matches, new_rows, _ = linear_assignment(cost, feasible=feasible)
+        self._correct(detections, boxes, xz, has_pos, track_pos, matches)
+        self._birth(detections, boxes, xz, has_pos, new_rows)
+
+        out = []
+        early = self._frame_count <= s.min_hits
+        states = uvsr_to_xyxy(st.mean[:, :4])
+        for i, r in enumerate(st.records):
+            r.confirmed = r.hit_streak >= s.min_hits
+            if r.time_since_update == 0 and (r.confirmed or early):
+                v = np.full(3, np.nan)
+                if r.extra["has_xz"]:
+                    v[[0, 2]] = st.mean[i, XZ_VELOCITY] / dt
+                out.append(make_track(r, states[i], v))
+        st.keep(np.array([r.time_since_update <= s.max_age for r in st.records], dtype=bool))
+        return out
+
+    def _correct(self, det, boxes, xz, has_pos, track_pos, matches):
+        st = self._store
+        if not len(matches):
+            return
+        d, t = matches[:, 0], matches[:, 1]
+        full = has_pos[d] & track_pos[t]
+        box_only = ~full
+        if full.any():
+            z = np.concatenate([xyxy_to_uvsr(boxes[d[full]]), xz[d[full]]], axis=1)
+            tf = t[full]
+            st.mean[tf], st.cov[tf] = self.kf.update(st.mean[tf], st.cov[tf], z, self._R)
+        if box_only.any():
+            tb = t[box_only]
+            st.mean[tb], st.cov[tb] = self.kf.update(st.mean[tb], st.cov[tb], xyxy_to_uvsr(boxes[d[box_only]]),
+                                                     self._R_box, self._H_box)
+        for di, ti in matches:
+            r = st.records[ti]
+            r.mark_matched(det, di)
+            if has_pos[di] and not r.extra["has_xz"]:
+                self._start_position(ti, xz[di])
+
+    def _start_position(self, row: int, xz: np.ndarray):
+        """First (x, z) of a track that had none: set it with the initial uncertainty."""
+        st = self._store
+        idx = np.r_[XZ, XZ_VELOCITY]
+        st.mean[row, XZ] = xz
+        st.mean[row, XZ_VELOCITY] = 0.0
+        st.cov[row, idx, :] = 0.0
+        st.cov[row, :, idx] = 0.0
+        st.cov[row, idx, idx] = self._P0[idx, idx]
+        st.records[row].extra["has_xz"] = True
+
+    def _birth(self, det, boxes, xz, has_pos, rows):
+        if not len(rows):
+            return
+        mean = np.zeros((len(rows), self.kf.state_size))
+        mean[:, :4] = xyxy_to_uvsr(boxes[rows])
+        mean[:, XZ] = np.where(has_pos[rows, None], xz[rows], 0.0)
+        cov = np.repeat(self._P0[None], len(rows), axis=0)
+        records = []
+        for row in rows:
+            rec = TrackRecord(id=self._next_id, hits=1, hit_streak=0, extra={"has_xz": bool(has_pos[row])})
+            rec.take(det, row)
+            records.append(rec)
+            self._next_id += 1
+        self._store.add(mean, cov, records)

@@ -1,0 +1,119 @@
+"""Settings of the person trackers (one section per tracker, plus shared keys)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from edge_app.config import ConfigError, param, section
+
+
+@dataclass
+class SortSettings:
+    max_age: int = param(1, "frames a track coasts unmatched before deletion", min=0, source="SORT paper")
+    min_hits: int = param(3, "consecutive hits before a track is reported (the first min_hits frames "
+                          "of a run report every matched track)", min=0, source="SORT paper")
+    iou_threshold: float = param(0.3, "minimum IoU to match", min=0.0, max=1.0, source="SORT paper")
+
+
+@dataclass
+class ByteTrackSettings:
+    high_threshold: float = param(0.6, "detections at or above this score enter the first association",
+                                  min=0.0, max=1.0, source="ByteTrack paper (tau_high)")
+    low_threshold: float = param(0.1, "detections between this and high_threshold enter the second "
+                                 "association only; below it they are discarded",
+                                 min=0.0, max=1.0, source="ByteTrack paper/code (0.1)")
+    new_track_threshold: float = param(0.7, "an unmatched detection starts a track only at or above this "
+                                       "score", min=0.0, max=1.0,
+                                       source="ByteTrack code (track_thresh + 0.1)")
+    first_iou_threshold: float = param(0.2, "minimum (score-fused) IoU in the first association",
+                                       min=0.0, max=1.0, source="ByteTrack code (match_thresh 0.8 on 1-IoU)")
+    second_iou_threshold: float = param(0.5, "minimum IoU in the second (low-score) association",
+                                        min=0.0, max=1.0, source="ByteTrack code (0.5 on 1-IoU)")
+    unconfirmed_iou_threshold: float = param(0.3, "minimum IoU matching a one-frame-old track",
+                                             min=0.0, max=1.0, source="ByteTrack code (0.7 on 1-IoU)")
+    fuse_score: bool = param(True, "first association uses IoU x detection score",
+                             source="ByteTrack code (MOT17 setting)")
+    max_lost: int = param(30, "frames a lost track is kept for re-association (track_buffer)",
+                          min=0, source="ByteTrack paper (30 frames)")
+    std_weight_position: float = param(1.0 / 20, "process/measurement noise, fraction of box height",
+                                       min=0.0, source="DeepSORT/ByteTrack Kalman filter")
+    std_weight_velocity: float = param(1.0 / 160, "velocity process noise, fraction of box height",
+                                       min=0.0, source="DeepSORT/ByteTrack Kalman filter")
+
+    def validate(self):
+        if self.low_threshold > self.high_threshold:
+            raise ConfigError(f"low_threshold {self.low_threshold} is above high_threshold "
+                              f"{self.high_threshold}")
+
+
+@dataclass
+class DepthSortSettings:
+    max_age: int = param(1, "frames a track coasts unmatched before deletion", min=0, source="SORT paper")
+    min_hits: int = param(3, "consecutive hits before a track is reported", min=0, source="SORT paper")
+    iou_threshold: float = param(0.3, "minimum IoU to match", min=0.0, max=1.0, source="SORT paper")
+    gate_probability: float = param(0.95, "chi-square quantile gating the (x, z) Mahalanobis distance "
+                                    "(2 dof; 0.95 -> 5.99)", min=0.5, max=0.9999, source="OCBP paper")
+    position_std_m: float = param(0.15, "measurement noise of a person's camera-frame x and z (m)",
+                                  min=1e-4, source="chosen here (depth-camera noise at 2-4 m)")
+    position_init_std_m: float = param(0.3, "initial std of a new track's x and z (m)", min=1e-4,
+                                       source="chosen here")
+    velocity_init_std_m: float = param(1.0, "initial std of a new track's x and z velocity (m/frame)",
+                                       min=1e-4, source="chosen here")
+    process_std_m: float = param(0.1, "random-walk noise of the (x, z) velocity per frame (m/frame)",
+                                 min=0.0, source="chosen here (walking people at 5 Hz)")
+    frame_period_s: float = param(0.2, "seconds per frame used for velocities in m/s when frames carry "
+                                  "no time stamps", min=1e-4, source="main loop rate (5 Hz)")
+
+
+@dataclass
+class AppearanceSettings:
+    max_age: int = param(30, "frames a confirmed track coasts unmatched before deletion (A_max)", min=1,
+                         source="DeepSORT paper")
+    n_init: int = param(3, "consecutive hits before a tentative track is confirmed", min=1,
+                        source="DeepSORT paper / REGROUP")
+    max_cosine_distance: float = param(0.2, "appearance gate: max cosine distance to a track's gallery",
+                                       min=0.0, max=2.0, source="DeepSORT code (deep_sort_app)")
+    gate_probability: float = param(0.95, "chi-square quantile gating the box Mahalanobis distance "
+                                    "(4 dof; 0.95 -> 9.4877)", min=0.5, max=0.9999, source="DeepSORT paper")
+    max_iou_distance: float = param(0.7, "IoU stage: max 1 - IoU to match", min=0.0, max=1.0,
+                                    source="DeepSORT code")
+    gallery_budget: int = param(100, "descriptors kept per track (oldest dropped)", min=1,
+                                source="DeepSORT code (nn_budget)")
+    std_weight_position: float = param(1.0 / 20, "process/measurement noise, fraction of box height",
+                                       min=0.0, source="DeepSORT Kalman filter")
+    std_weight_velocity: float = param(1.0 / 160, "velocity process noise, fraction of box height",
+                                       min=0.0, source="DeepSORT Kalman filter")
+
+
+@dataclass
+class PositionSettings:
+    keypoint_conf_threshold: float = param(0.5, "torso keypoints (shoulders, hips) above this confidence "
+                                           "give depth samples", min=0.0, max=1.0, source="chosen here")
+    keypoint_window_px: int = param(2, "half-size of the depth window sampled around each keypoint", min=0,
+                                    source="chosen here")
+    box_center_fraction: float = param(0.3, "fallback: central fraction of the box (width and height) "
+                                       "whose depths are pooled", min=0.01, max=1.0, source="chosen here")
+    min_valid_pixels: int = param(5, "fallback: fewer valid depth pixels than this means unknown", min=1,
+                                  source="chosen here")
+    min_depth_m: float = param(0.2, "depth readings nearer than this are ignored", min=0.0,
+                               source="OAK-D / RealSense minimum range")
+    max_depth_m: float = param(15.0, "depth readings farther than this are ignored", min=0.0,
+                               source="chosen here (indoor service robot)")
+
+    def validate(self):
+        if self.max_depth_m <= self.min_depth_m:
+            raise ConfigError(f"max_depth_m {self.max_depth_m} must exceed min_depth_m {self.min_depth_m}")
+
+
+@dataclass
+class TrackingSettings:
+    tracker: str = param("appearance", "which tracker runs",
+                         choices=["sort", "bytetrack", "depth_sort", "appearance"])
+    min_box_px: float = param(1e-3, "a box narrower or shorter than this is invalid (rejected or dropped)",
+                              min=0.0, source="chosen here (zero/negative size)")
+    sort: SortSettings = section(SortSettings, "SORT (Bewley et al. 2016)")
+    bytetrack: ByteTrackSettings = section(ByteTrackSettings, "ByteTrack (Zhang et al. 2022)")
+    depth_sort: DepthSortSettings = section(DepthSortSettings, "depth-aware SORT (OCBP ReID)")
+    appearance: AppearanceSettings = section(AppearanceSettings,
+                                             "DeepSORT-style appearance tracker (REGROUP step 2)")
+    positions: PositionSettings = section(PositionSettings,
+                                          "camera-frame person positions from depth + keypoints")
