@@ -197,7 +197,8 @@ def _build(cls, data, where: str):
         try:
             validate()
         except ConfigError as e:
-            raise ConfigError(f"{where}: {e}" if where else str(e)) from None
+            # validate() names the field ("imgsz: ..."): prefix the section's path.
+            raise ConfigError(f"{where}.{e}" if where else str(e)) from None
     return obj
 
 

@@ -27,7 +27,7 @@ class SimSettings:
     min_box_height_px: float = param(40.0, "smaller boxes are not detected", min=0.0,
                                      source="REGROUP code (min_detection_height 40)")
     occlusion_cell_px: int = param(4, "cell size of the occlusion raster", min=1, source="ours")
-    still_view: str = param("across", "still camera: look across or along the main walking direction",
+    still_view: str = param("along", "still camera: look across or along the main walking direction",
                             choices=["across", "along"], source="ours")
     still_margin_m: float = param(1.0, "still camera stands this far outside the scene's extent",
                                   min=0.0, source="ours")

@@ -129,8 +129,11 @@ class SelfTuningSpectralGroupDetector:
         sigma = np.maximum(np.sort(d, axis=1)[:, kth], 1e-6)  # column 0 is the point itself
         affinity = np.exp(-(d * d) / (sigma[:, None] * sigma[None, :]))
         best_q, best_labels = -np.inf, None
-        x_all = spectral_embedding(affinity, min(s.stsc_max_clusters, n))
-        for c in range(2, min(s.stsc_max_clusters, n) + 1):
+        # With few points C = n aligns perfectly (each point on its own axis) and would
+        # always win, so C is capped at half the people, rounded up (ours, not ZP's).
+        c_max = max(2, min(s.stsc_max_clusters, -(-n // 2)))
+        x_all = spectral_embedding(affinity, c_max)
+        for c in range(2, c_max + 1):
             x = x_all[:, :c] / np.maximum(np.linalg.norm(x_all[:, :c], axis=1, keepdims=True), 1e-12)
             labels, z = discretise(x, s.discretisation_iterations)
             q = alignment_quality(z)

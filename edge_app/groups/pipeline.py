@@ -38,6 +38,7 @@ class GroupPipeline:
         self.crowd = CrowdIndicator(settings)
         self.tracker = GroupTracker(settings)
         self.last_cif = 0
+        self.last_detected: list[list[int]] = []  # this frame's groups (track ids) after the CIF
 
     def update(self, tracks: Sequence[Track], image_size: Sequence[int]
                ) -> tuple[list[Group], dict[int, int], bool]:
@@ -46,6 +47,7 @@ class GroupPipeline:
         All ``tracks`` given are grouped; pass only the ones the frame reports."""
         tracks = list(tracks)
         if not self.settings.enabled:
+            self.last_detected = []
             return [], {}, False
         boxes, xyz, vel = tracks_to_arrays(tracks)
         ids = [int(t.id) for t in tracks]
@@ -53,6 +55,7 @@ class GroupPipeline:
         assignment, crowded, self.last_cif = self.crowd.update(ids, boxes, rows)
         if crowded:
             rows = assignment_to_groups(ids, assignment)
-        groups = self.tracker.update([[ids[i] for i in g] for g in rows], tracks)
+        self.last_detected = [[ids[i] for i in g] for g in rows]
+        groups = self.tracker.update(self.last_detected, tracks)
         person_group = {m: g.id for g in groups for m in g.members}
         return groups, person_group, crowded

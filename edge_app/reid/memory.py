@@ -141,12 +141,15 @@ class MemoryManager:
         return f, np.ones(like_feats.shape[0], np.float32)
 
     def next_pair(self) -> Optional[Pair]:
-        """The next (positive, negative) pair, or None while there is no positive."""
-        if not len(self.positives):
+        """The next (positive, negative) pair, or None while there is no positive (or no
+        negative, when pseudo-negatives are off)."""
+        if not len(self.positives) or (not self.settings.pseudo_negatives and not len(self.negatives)):
             return None
         p = self.positives.serve(self.rng)
         pf, pv = self.positives.feats[p].copy(), self.positives.vis[p].copy()
-        if not len(self.negatives) or self.rng.random() < self.settings.beta:
+        use_pseudo = self.settings.pseudo_negatives and (
+            not len(self.negatives) or self.rng.random() < self.settings.beta)
+        if use_pseudo:
             nf, nv = self.pseudo_negative(pf)
             self.pseudo_served += 1
             return Pair(pf, pv, nf, nv, True)

@@ -43,6 +43,8 @@ class MemorySettings:
                         source=OCBP)
     pseudo_sigma: float = param(0.01, "std of the zero-mean Gaussian pseudo-negative part features",
                                 min=0.0, source=OCBP_CODE)
+    pseudo_negatives: bool = param(True, "serve pseudo-negatives (false: ablation; pairs wait for a real "
+                                   "negative)", source=OCBP)
     managed: bool = param(True, "memory management (replace similar, evict least replaced); false = FIFO "
                           "(ablation)", source=OCBP)
 
@@ -62,7 +64,8 @@ class ModelSettings:
     eps: float = param(1e-8, "AdamW epsilon", min=0.0, source="torch AdamW default")
     pos_weight: float = param(2.0, "BCE weight of the positive term", min=0.0, source=OCBP_CODE)
     grad_clip: float = param(1.0, "clip the global gradient norm to this (0 = off)", min=0.0, source=OCBP_CODE)
-    init_std: float = param(0.02, "std of the initial weights", min=0.0, source="design choice (BERT init)")
+    init_gain: float = param(1.0, "initial weights ~ N(0, (init_gain / sqrt(fan_in))^2)", min=0.0,
+                             source="LeCun normal init")
     seed: int = param(0, "seed of weight init, sample serving and pseudo-negatives", min=0)
 
     def validate(self):

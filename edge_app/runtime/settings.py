@@ -29,6 +29,8 @@ class RuntimeSettings:
     watchdog_fraction: float = param(0.5, "ping WATCHDOG=1 at this fraction of WatchdogSec",
                                      min=0.05, max=0.9, source="sd_watchdog_enabled(3): half")
     status_every_s: float = param(5.0, "period of the systemd STATUS= line", min=0.1)
+    max_consecutive_errors: int = param(10, "a frame whose processing raises is logged, counted and "
+                                        "skipped; this many in a row end the run", min=1)
     control_endpoint: str = param("tcp://127.0.0.1:5561", "ZeroMQ REP control socket of "
                                   "`edge-app serve` (set/clear target, status, timing); '' = off")
     control_in_run: bool = param(False, "also open the control socket in `edge-app run`")

@@ -92,6 +92,7 @@ class RunTiming:
         self.t_last = self.t_start
         self.media_start: Optional[float] = None
         self.media_last: Optional[float] = None
+        self.media_offset = 0.0  # a looping file restarts its clock; keep media time rising
         self.realtime_lag_s = 0.0
 
     def add(self, stage: str, ms: float) -> None:
@@ -112,6 +113,9 @@ class RunTiming:
             if self.media_start is None:
                 self.media_start = media_t
                 self.wall_at_media_start = now
+            elif media_t + self.media_offset < self.media_last:
+                self.media_offset = self.media_last - media_t
+            media_t += self.media_offset
             self.media_last = media_t
             # how far processing trails the source's own clock (files read in order)
             self.realtime_lag_s = (now - self.wall_at_media_start) - (media_t - self.media_start)

@@ -88,24 +88,34 @@ class RecordingSource(FrameSource):
         self._open()
 
     def _open(self) -> None:
-        from mcap.reader import make_reader
+        from mcap.stream_reader import StreamReader
 
         self._file = open(self.path, "rb")
         try:
-            reader = make_reader(self._file)
-            self._messages = reader.iter_messages(topics=[COLOR, DEPTH, INFO], log_time_order=True)
+            # Read front to back, record by record, without the summary section: a
+            # recording cut short by a crash has none, and frames were written in order.
+            self._records = StreamReader(self._file, skip_magic=False).records
         except Exception as e:  # noqa: BLE001 - mcap raises several kinds
             self._file.close()
             raise SourceError(f"{self.path}: not a readable MCAP recording ({e})") from None
+        self._topics: dict = {}
         self._pending: dict = {}
         self.fps = None
 
     def _next_group(self) -> Optional[dict]:
         """Collect the three messages of the next frame (by sequence number)."""
+        from mcap.records import Channel, Message
+
         try:
-            for _schema, channel, message in self._messages:
-                parts = self._pending.setdefault(message.sequence, {})
-                parts[channel.topic] = message.data
+            for record in self._records:
+                if isinstance(record, Channel):
+                    self._topics[record.id] = record.topic
+                    continue
+                if not isinstance(record, Message) or record.channel_id not in self._topics:
+                    continue
+                parts = self._pending.setdefault(record.sequence, {})
+                parts[self._topics[record.channel_id]] = record.data
+                message = record
                 if INFO in parts and COLOR in parts:
                     info = json.loads(parts[INFO])
                     if not info.get("has_depth") or DEPTH in parts:

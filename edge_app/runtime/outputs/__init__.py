@@ -1,0 +1,69 @@
+"""Outputs of a run, each behind a bounded queue and its own thread (never stalls the loop).
+
+``open_outputs`` builds the configured combination: frames.jsonl, results MCAP (JSON or
+ROS 2 encoding, optional thumbnails), a ZeroMQ PUB stream, the annotated video and the
+raw-frame recording.
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Optional
+
+from edge_app.runtime.outputs.base import ThreadedOutput
+
+log = logging.getLogger(__name__)
+
+__all__ = ["ThreadedOutput", "open_outputs", "close_outputs"]
+
+
+def open_outputs(settings, out_dir: Optional[str], fps: float, save_video: bool = False,
+                 record_path: Optional[str] = None, metadata: Optional[dict] = None) -> list:
+    """The outputs ``settings`` (OutputSettings) asks for; file outputs go in ``out_dir``
+    (None = no files: profile). Closes the ones already open if a later one fails."""
+    opened: list = []
+    try:
+        out = Path(out_dir) if out_dir else None
+        q = settings.queue_size
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            if settings.jsonl:
+                from edge_app.runtime.outputs.jsonl import JsonlOutput
+
+                opened.append(JsonlOutput(out / "frames.jsonl", q, settings.flush_every_s,
+                                          int(settings.jsonl_max_mb * 1024 * 1024)))
+            if settings.mcap:
+                from edge_app.runtime.outputs.mcap_results import McapResults
+
+                opened.append(McapResults(out / "results.mcap", settings.mcap_ros2,
+                                          settings.mcap_thumbnails, settings.thumbnail_width,
+                                          settings.thumbnail_jpeg_quality, settings.mcap_chunk_kb, q,
+                                          metadata))
+            if save_video or settings.save_video:
+                from edge_app.runtime.outputs.video import VideoOutput
+
+                opened.append(VideoOutput(out / "annotated.mp4", settings.video_fps or fps,
+                                          settings.video_fourcc, q))
+        if settings.zmq:
+            from edge_app.runtime.outputs.zmq_pub import ZmqPublisher
+
+            opened.append(ZmqPublisher(settings.zmq_endpoint, settings.zmq_topic, settings.zmq_hwm, q))
+        if record_path:
+            from edge_app.runtime.outputs.raw_recording import RawFrameRecording
+
+            opened.append(RawFrameRecording(record_path, q))
+    except Exception:
+        close_outputs(opened, 2.0)
+        raise
+    return opened
+
+
+def close_outputs(outputs: list, timeout: float) -> dict:
+    """Close every output (each gets ``timeout``); returns their final stats by name."""
+    stats = {}
+    for o in outputs:
+        ok = o.close(timeout)
+        s = o.stats()
+        s["closed_cleanly"] = ok
+        stats[o.name] = s
+    return stats

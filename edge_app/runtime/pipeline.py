@@ -1,0 +1,613 @@
+"""The main loop: frame -> detect -> embed -> track -> groups -> target -> outputs.
+
+Two frame policies (``runtime.realtime``):
+- realtime (live sources, or ``realtime: true``): a grabber thread keeps only the newest
+  frame; every ``1 / rate_hz`` the loop takes it (frames it never took are counted as
+  dropped). A file is replayed at its own fps.
+- ordered (files by default): every frame in order, none dropped; the loop runs as fast as
+  the stages allow (``pace_ordered`` holds it to rate_hz) and reports how far it trails
+  the source's clock (``realtime_lag_s``).
+A frame whose work (capture read + stages + publish) exceeds the period is a deadline
+miss. Re-ID and training run in the target's worker threads, outputs in their own threads:
+the loop never waits on either. Control requests are answered by the loop between frames.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+from edge_app.runtime.grabber import LatestFrameGrabber
+from edge_app.runtime.host import host_info, rss_mb
+from edge_app.runtime.outputs import close_outputs, open_outputs
+from edge_app.runtime.timing import LOOP_STAGES, RunTiming, Stopwatch
+from edge_app.types import Detections, FrameResult, TargetState
+
+log = logging.getLogger(__name__)
+
+SLICE_S = 0.05  # longest uninterrupted sleep: stop and control requests are seen this fast
+
+
+@dataclass
+class RunRequest:
+    """What one run does (the CLI's arguments, as plain values)."""
+
+    source_uri: str
+    out_dir: Optional[str] = None          # None: no files (profile)
+    max_frames: Optional[int] = None       # counted after the warm-up
+    max_seconds: Optional[float] = None
+    warmup_frames: int = 0                 # processed, then the statistics restart
+    save_video: bool = False
+    record_path: Optional[str] = None
+    control_endpoint: str = ""             # '' = no control socket
+
+
+@dataclass
+class Stages:
+    """The per-frame components; None where a stage is off. ``missing``: why not built."""
+
+    detector: Any
+    embedder: Any = None
+    tracker: Any = None
+    groups: Any = None
+    target: Any = None
+    positions: Optional[Callable] = None   # (boxes, keypoints, depth, intrinsics) -> [N, 3]
+    sanitize: Optional[Callable] = None    # detections -> (detections, n_dropped)
+    want_maps: bool = False                # the target needs the embedder's feature maps
+    missing: dict = field(default_factory=dict)
+
+    def sessions(self) -> list:
+        return [s.info.to_json() for s in (self.detector, self.embedder)
+                if s is not None and getattr(s, "info", None) is not None]
+
+    def providers(self) -> list:
+        out = []
+        for s in (self.detector, self.embedder):
+            for p in getattr(getattr(s, "info", None), "providers", []) or []:
+                if p not in out:
+                    out.append(p)
+        return out
+
+    def close(self, timeout: float) -> None:
+        if self.target is not None and hasattr(self.target, "close"):
+            self.target.close(timeout)
+
+
+class ManualTarget:
+    """The target with re-ID off: the person selected over the control socket, followed by
+    track id only (state 'tracking' while the id is reported, 'lost' when it is not)."""
+
+    def __init__(self):
+        self.target_id: Optional[int] = None
+
+    def select(self, track_id: Optional[int]) -> None:
+        self.target_id = track_id
+
+    def update(self, frame, tracks, **_) -> TargetState:
+        if self.target_id is None:
+            return TargetState()
+        present = any(t.id == self.target_id for t in tracks or [])
+        return TargetState(id=self.target_id if present else None,
+                           state="tracking" if present else "lost")
+
+    def stats(self) -> dict:
+        return {}
+
+
+def build_stages(cfg) -> Stages:
+    """The configured components, models loaded and warm (this is the slow part of startup)."""
+    from edge_app.inference.pose import PoseDetector
+
+    models_dir = cfg.export.models_dir
+    st = Stages(detector=PoseDetector(models_dir, cfg.detector, cfg.inference))
+    from edge_app.tracking import make_tracker, sanitize_detections
+    from edge_app.tracking.positions import person_xyz
+
+    st.tracker = make_tracker(cfg.tracking)
+    st.sanitize = lambda det: sanitize_detections(det, cfg.tracking.min_box_px)
+    st.positions = lambda b, k, d, K: person_xyz(b, k, d, K, cfg.tracking.positions)
+    need_embedder = cfg.tracking.tracker == "appearance" or cfg.reid.enabled
+    if cfg.embedder.enabled and need_embedder:
+        from edge_app.inference.embedder import Embedder
+
+        st.embedder = Embedder(models_dir, cfg.embedder, cfg.inference)
+    elif need_embedder:
+        st.missing["embed"] = "embedder.enabled is false"
+    if cfg.groups.enabled:
+        from edge_app.groups import GroupPipeline
+
+        st.groups = GroupPipeline(cfg.groups)
+    if cfg.reid.enabled:
+        if st.embedder is None:
+            raise ValueError("reid.enabled needs the embedder (embedder.enabled: true)")
+        from edge_app.runtime.reid_workers import TargetReID
+
+        st.target = TargetReID(cfg, st.embedder, models_dir)
+        st.want_maps = True
+    else:
+        st.target = ManualTarget()
+    return st
+
+
+class _Request:
+    __slots__ = ("req", "reply", "done")
+
+    def __init__(self, req: dict):
+        self.req, self.reply, self.done = req, None, threading.Event()
+
+
+class Pipeline:
+    """One run of the main loop over one source; ``run()`` returns the timing summary."""
+
+    def __init__(self, cfg, stages: Stages, source, outputs: list, request: RunRequest,
+                 notifier=None):
+        self.cfg = cfg
+        self.rt = cfg.runtime
+        self.stages = stages
+        self.source = source
+        self.outputs = outputs
+        self.request = request
+        self.notifier = notifier
+        rt = cfg.runtime.realtime
+        self.realtime = bool(source.is_live) if rt == "auto" else bool(rt)
+        self.timing = RunTiming(self.rt.rate_hz, self.rt.timing_window)
+        self.sw = Stopwatch(self.timing)
+        self._requests: queue.Queue = queue.Queue()
+        self._running = False
+        self.control = None
+        self.last_result: Optional[dict] = None
+        self.frame_errors = 0
+        self.source_error: Optional[str] = None
+        self.grabber: Optional[LatestFrameGrabber] = None
+        self.rss_start = rss_mb()
+        self._stage_sum: dict = {}
+
+    # ------------------------------------------------------------------ construction
+
+    @classmethod
+    def from_config(cls, cfg, request: RunRequest, notifier=None, stages: Optional[Stages] = None,
+                    source=None) -> "Pipeline":
+        """Open the source, build (warm) the stages, open the outputs and the control socket."""
+        if source is None:
+            from edge_app.sources import open_source
+
+            source = open_source(request.source_uri, cfg.source)
+        try:
+            stages = stages or build_stages(cfg)
+            meta = {"source": getattr(source, "name", request.source_uri),
+                    "providers": ",".join(stages.providers())}
+            outputs = open_outputs(cfg.outputs, request.out_dir, source.fps or cfg.runtime.rate_hz,
+                                   request.save_video, request.record_path, meta)
+        except BaseException:
+            source.close()
+            raise
+        pipe = cls(cfg, stages, source, outputs, request, notifier)
+        if request.control_endpoint:
+            from edge_app.runtime.control import ControlServer
+
+            try:
+                pipe.control = ControlServer(request.control_endpoint, pipe.handle_control)
+            except BaseException:
+                pipe._shutdown()
+                raise
+        return pipe
+
+    # ------------------------------------------------------------------ control
+
+    def handle_control(self, req: dict) -> dict:
+        """Called from the control thread: hand ``req`` to the loop, wait for its answer."""
+        if not self._running:
+            return {"ok": False, "error": "the pipeline is not running"}
+        item = _Request(req)
+        self._requests.put(item)
+        if item.done.wait(self.rt.control_reply_timeout_s):
+            return item.reply
+        return {"ok": False, "error": f"the main loop did not answer within "
+                                      f"{self.rt.control_reply_timeout_s} s"}
+
+    def _serve_requests(self) -> None:
+        while True:
+            try:
+                item = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                item.reply = self._apply(item.req)
+            except Exception as e:  # noqa: BLE001
+                item.reply = {"ok": False, "error": f"{type(e).__name__}: {e}"}
+            item.done.set()
+
+    def _apply(self, req: dict) -> dict:
+        cmd = req["cmd"]
+        if cmd == "status":
+            return {"ok": True, "status": self.status()}
+        if cmd == "timing":
+            return {"ok": True, "timing": self.summary()}
+        target = self.stages.target
+        if target is None:
+            return {"ok": False, "error": "no target stage in this run"}
+        if cmd == "set_target":
+            target.select(int(req["id"]))
+        elif cmd == "clear_target":
+            target.select(None)
+        last = (self.last_result or {}).get("target")
+        return {"ok": True, "selected": req.get("id"), "target": last}
+
+    def status(self) -> dict:
+        last = self.last_result or {}
+        return {"running": self._running, "frame": last.get("frame"), "t": last.get("t"),
+                "frames": self.timing.frames, "hz": round(self.timing.achieved_hz, 3),
+                "realtime": self.realtime, "deadline_misses": self.timing.deadline_misses,
+                "dropped_frames": self._dropped(), "persons": len(last.get("persons", [])),
+                "groups": len(last.get("groups", [])), "target": last.get("target"),
+                "providers": self.stages.providers(), "source": getattr(self.source, "name", ""),
+                "rss_mb": round(rss_mb(), 1)}
+
+    # ------------------------------------------------------------------ one frame
+
+    def _perceive(self, frame) -> FrameResult:
+        st, sw = self.stages, self.sw
+        with sw("detect"):
+            det: Detections = st.detector.detect(frame.bgr, frame.index)
+            if st.sanitize is not None:
+                det, _ = st.sanitize(det)
+            if st.positions is not None and frame.depth is not None and frame.intrinsics is not None:
+                det.xyz = st.positions(det.boxes, det.keypoints, frame.depth, frame.intrinsics)
+        maps = None
+        if st.embedder is not None:
+            with sw("embed"):
+                desc, maps = st.embedder.embed(frame.bgr, det.boxes, want_maps=st.want_maps)
+                det.embeddings = desc
+        tracks = None
+        if st.tracker is not None:
+            with sw("track"):
+                tracks = st.tracker.update(det, frame)
+        groups, person_group, crowded = [], {}, False
+        if st.groups is not None and tracks is not None:
+            with sw("groups"):
+                h, w = frame.bgr.shape[:2]
+                groups, person_group, crowded = st.groups.update(tracks, (w, h))
+        target = TargetState()
+        if st.target is not None and tracks is not None:
+            with sw("target"):
+                target = st.target.update(frame, tracks, detections=det, feature_maps=maps)
+        return FrameResult(frame=frame.index, t=frame.t, detections=det, tracks=tracks,
+                           groups=groups, person_group=person_group, crowded=crowded,
+                           target=target)
+
+    def _publish(self, frame, result: FrameResult) -> None:
+        t0 = time.perf_counter()
+        result.timing_ms = dict(self.sw.last)
+        record = result.to_json()
+        record["timing_ms"]["output"] = round((time.perf_counter() - t0) * 1000.0, 3)
+        for o in self.outputs:
+            if getattr(o, "wants_frame", False):
+                o.submit(record, frame)
+            else:
+                o.submit(record, frame.bgr if getattr(o, "wants_image", False) else None)
+        self.last_result = record
+        self.sw.record("output", (time.perf_counter() - t0) * 1000.0)
+
+    def _process(self, frame, capture_ms: float, capture_is_work: bool) -> None:
+        self.sw.start_frame()
+        self.sw.record("capture", capture_ms)
+        t0 = time.perf_counter()
+        try:
+            result = self._perceive(frame)
+        except Exception as e:  # noqa: BLE001 - one bad frame is logged, counted and skipped
+            self.frame_errors += 1
+            self._consecutive_errors += 1
+            log.exception("frame %d (%s): processing failed: %s", frame.index,
+                          getattr(self.source, "name", "source"), e)
+            if self._consecutive_errors >= self.rt_max_errors:
+                raise RuntimeError(f"{self._consecutive_errors} frames in a row failed; "
+                                   f"last: {type(e).__name__}: {e}") from e
+            return
+        self._consecutive_errors = 0
+        self._publish(frame, result)
+        work_ms = (time.perf_counter() - t0) * 1000.0 + (capture_ms if capture_is_work else 0.0)
+        e2e = (time.monotonic() - frame.t_capture) * 1000.0 if frame.t_capture else None
+        self.timing.frame_done(work_ms, e2e, media_t=frame.t)
+        if self.watchdog is not None:
+            self.watchdog.frame_published()
+
+    # ------------------------------------------------------------------ the loop
+
+    def _take_newest(self, stop: threading.Event):
+        """Realtime: wait for a frame newer than the last one (serving control requests)."""
+        waited_since = time.monotonic()
+        warned = False
+        while not stop.is_set():
+            frame = self.grabber.take(min(self.rt.frame_wait_s, SLICE_S))
+            if frame is not None:
+                return frame
+            if self.grabber.ended:
+                return None
+            self._serve_requests()
+            self._housekeeping()
+            if not warned and time.monotonic() - waited_since > self.rt.stall_warn_s:
+                log.warning("%s: no frame for %.1f s", getattr(self.source, "name", "source"),
+                            time.monotonic() - waited_since)
+                warned = True
+        return None
+
+    def _sleep_until(self, t: float, stop: threading.Event) -> None:
+        while not stop.is_set():
+            remaining = t - time.monotonic()
+            if remaining <= 0:
+                return
+            stop.wait(min(remaining, SLICE_S))
+            self._serve_requests()
+
+    def _housekeeping(self) -> None:
+        now = time.monotonic()
+        if self.rt.log_every_s and now - self._last_log >= self.rt.log_every_s:
+            self._last_log = now
+            log.info("%s rss=%.0fMB", self.timing.status_line(self._workers()), rss_mb())
+            if self.request.out_dir:
+                self._write_timing()
+        if self.notifier is not None and now - self._last_status >= self.rt.status_every_s:
+            self._last_status = now
+            self.notifier.status(self._status_text())
+
+    def _status_text(self) -> str:
+        tgt = (self.last_result or {}).get("target") or {}
+        return (f"{self.timing.achieved_hz:.1f} Hz on {'+'.join(self.stages.providers()) or '?'}, "
+                f"frame {self.timing.frames}, misses {self.timing.deadline_misses}, "
+                f"target {tgt.get('state', 'none')}")
+
+    def run(self, stop: Optional[threading.Event] = None) -> dict:
+        """Process the source until it ends, ``max_frames``/``max_seconds`` or ``stop``."""
+        from edge_app.runtime.service import Watchdog, watchdog_interval_s
+
+        stop = stop or threading.Event()
+        self.stop = stop
+        req = self.request
+        self.rt_max_errors = self.rt.max_consecutive_errors
+        self._consecutive_errors = 0
+        self.watchdog = None
+        if self.notifier is not None:
+            self.watchdog = Watchdog(self.notifier, watchdog_interval_s(), self.rt.watchdog_fraction)
+        period = 1.0 / self.rt.rate_hz
+        paced = self.realtime or self.rt.pace_ordered
+        if self.realtime:
+            pace = None if self.source.is_live else self.source.fps
+            self.grabber = LatestFrameGrabber(self.source, pace_fps=pace).start()
+        self._last_log = self._last_status = time.monotonic()
+        warm_left = req.warmup_frames
+        self._running = True
+        if self.notifier is not None:
+            self.notifier.ready(self._status_text())
+        log.info("running %s: %s, %.1f Hz, providers %s", getattr(self.source, "name", req.source_uri),
+                 "realtime (newest frame)" if self.realtime else "ordered (every frame)",
+                 self.rt.rate_hz, self.stages.providers())
+        try:
+            self.timing.reset()
+            next_tick = time.monotonic()
+            while not stop.is_set():
+                if req.max_frames is not None and self.timing.frames >= req.max_frames and warm_left <= 0:
+                    break
+                if req.max_seconds is not None and self.timing.elapsed_s >= req.max_seconds and warm_left <= 0:
+                    break
+                self._serve_requests()
+                t0 = time.perf_counter()
+                if self.realtime:
+                    frame = self._take_newest(stop)
+                    if frame is None:
+                        if self.grabber.ended and self.grabber.error is not None:
+                            self.source_error = str(self.grabber.error)
+                        break
+                else:
+                    try:
+                        frame = self.source.read()
+                    except Exception as e:  # noqa: BLE001 - a vanished source ends the run cleanly
+                        self.source_error = f"{type(e).__name__}: {e}"
+                        log.error("%s: %s; ending the run", getattr(self.source, "name", "source"), e)
+                        break
+                    if frame is None:
+                        break
+                self._process(frame, (time.perf_counter() - t0) * 1000.0, not self.realtime)
+                if warm_left > 0:
+                    warm_left -= 1
+                    if warm_left == 0:
+                        self.timing.reset()
+                        self.rss_start = rss_mb()
+                        if self.grabber is not None:
+                            self._dropped_base = self.grabber.dropped
+                self._housekeeping()
+                if paced:
+                    next_tick += period
+                    now = time.monotonic()
+                    if next_tick < now:
+                        next_tick = now  # overran: start the next frame now, never in a burst
+                    else:
+                        self._sleep_until(next_tick, stop)
+        finally:
+            self._running = False
+            summary = self._shutdown()
+        return summary
+
+    # ------------------------------------------------------------------ reports
+
+    def _dropped(self) -> int:
+        if self.grabber is None:
+            return 0
+        return self.grabber.dropped - getattr(self, "_dropped_base", 0)
+
+    def _workers(self) -> dict:
+        w: dict = {}
+        target = self.stages.target
+        if target is not None and hasattr(target, "stats"):
+            try:
+                w.update(target.stats() or {})
+            except Exception as e:  # noqa: BLE001
+                w["stats_error"] = str(e)
+        out_lag = max((o.lag for o in self.outputs), default=0)
+        w["output_queue_lag"] = out_lag
+        return w
+
+    def summary(self) -> dict:
+        self.timing.dropped_frames = self._dropped()
+        self.timing.unreadable_frames = int(getattr(self.source, "skipped", 0))
+        workers = self._workers()
+        stages = {}
+        for name in ("reid", "train"):
+            s = workers.get(f"{name}_ms")
+            if isinstance(s, dict) and "n" in s:
+                stages[name] = s
+        doc = self.timing.summary(workers, extra={
+            "providers": self.stages.providers(),
+            "sessions": self.stages.sessions(),
+            "mode": "realtime" if self.realtime else "ordered",
+            "source": {"name": getattr(self.source, "name", self.request.source_uri),
+                       "is_live": bool(getattr(self.source, "is_live", False)),
+                       "fps": getattr(self.source, "fps", None),
+                       "skipped": int(getattr(self.source, "skipped", 0))},
+            "frame_errors": self.frame_errors,
+            "source_error": self.source_error,
+            "stages_missing": self.stages.missing,
+            "worker_queue_lag": workers.get("queue_lag", workers.get("output_queue_lag")),
+            "train_steps_per_s": workers.get("train_steps_per_s"),
+            "outputs": {o.name: o.stats() for o in self.outputs},
+            "rss_mb_start": round(self.rss_start, 1),
+            "rss_mb": round(rss_mb(), 1),
+        })
+        doc["stages"].update(stages)
+        return doc
+
+    def _write_timing(self, doc: Optional[dict] = None) -> None:
+        path = Path(self.request.out_dir) / "timing.json"
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(doc or self.summary(), indent=1, allow_nan=False))
+        os.replace(tmp, path)  # atomic: a reader never sees half a file
+
+    def _shutdown(self) -> dict:
+        """Stop workers, grabber and control; flush and close outputs; write timing.json."""
+        timeout = self.rt.worker_join_timeout_s
+        summary = self.summary()
+        if self.control is not None:
+            self.control.close(timeout)
+        try:
+            self.stages.close(timeout)
+        except Exception as e:  # noqa: BLE001 - closing must go on to the outputs
+            log.error("closing the stages failed: %s", e)
+        if self.grabber is not None:
+            self.grabber.close(timeout)
+        try:
+            self.source.close()
+        except Exception as e:  # noqa: BLE001
+            log.error("closing the source failed: %s", e)
+        summary["outputs"] = close_outputs(self.outputs, timeout)
+        if self.request.out_dir:
+            self._write_timing(summary)
+        log.info("done: %s", self.timing.status_line())
+        return summary
+
+
+# ---------------------------------------------------------------------- CLI entry points
+
+def run_pipeline(cfg, source_uri: str, out_dir: str, max_frames: Optional[int] = None,
+                 save_video: bool = False, record_path: Optional[str] = None,
+                 max_seconds: Optional[float] = None) -> dict:
+    """``edge-app run``: DIR/frames.jsonl + DIR/timing.json (+ annotated.mp4, recording).
+    SIGTERM/SIGINT end the run cleanly with everything written so far."""
+    from edge_app.runtime.service import install_stop_signals, restore_signals
+
+    endpoint = cfg.runtime.control_endpoint if cfg.runtime.control_in_run else ""
+    req = RunRequest(source_uri=source_uri, out_dir=out_dir, max_frames=max_frames,
+                     max_seconds=max_seconds, save_video=save_video, record_path=record_path,
+                     control_endpoint=endpoint)
+    stop = threading.Event()
+    old = install_stop_signals(stop)
+    try:
+        pipe = Pipeline.from_config(cfg, req)
+        return pipe.run(stop)
+    finally:
+        restore_signals(old)
+
+
+def profile_pipeline(cfg, source_uri: str, frames: int = 100, warmup: int = 10,
+                     json_path: Optional[str] = None) -> dict:
+    """``edge-app profile``: ``frames`` frames after ``warmup``, no files written; the report
+    has the foundation keys (hz, providers, stages) plus deadline_miss_rate, e2e_p95_ms,
+    dropped_frames, rss_mb, the precision/input size of each model and the host."""
+    req = RunRequest(source_uri=source_uri, out_dir=None, max_frames=frames, warmup_frames=warmup)
+    pipe = Pipeline.from_config(cfg, req)
+    s = pipe.run()
+    report = {
+        "hz": s["achieved_hz"],
+        "rate_hz": s["rate_hz"],
+        "budget_ms": s["budget_ms"],
+        "frames": s["frames"],
+        "warmup_frames": warmup,
+        "mode": s["mode"],
+        "providers": s["providers"],
+        "sessions": s["sessions"],
+        "input_size": cfg.detector.imgsz,
+        "precision": sorted({x["precision"] for x in s["sessions"]}),
+        "stages": s["stages"],
+        "e2e_latency": s["e2e_latency"],
+        "deadline_misses": s["deadline_misses"],
+        "deadline_miss_rate": s["deadline_miss_rate"],
+        "e2e_p95_ms": s["e2e_latency"]["p95"],
+        "dropped_frames": s["dropped_frames"],
+        "rss_mb": s["rss_mb"],
+        "rss_mb_start": s["rss_mb_start"],
+        "train_steps_per_s": s["train_steps_per_s"],
+        "worker_queue_lag": s["worker_queue_lag"],
+        "host": host_info(),
+        "source": s["source"],
+    }
+    if json_path:
+        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(json_path).write_text(json.dumps(report, indent=1, allow_nan=False))
+    return report
+
+
+def format_profile(report: dict) -> str:
+    """The Table II-style text report (ms per stage and share of the loop's budget)."""
+    budget = report["budget_ms"]
+    host = report.get("host") or {}
+    lines = [f"edge_app profile: {report['frames']} frames after {report['warmup_frames']} warm-up "
+             f"({report['mode']}), source {report['source']['name']}",
+             f"host: {host.get('cpu', '?')} x{host.get('cpu_count', '?')}"
+             + (f", GPU {', '.join(host['gpus'])}" if host.get("gpus") else ", no NVIDIA GPU")]
+    j = host.get("jetson")
+    if j:
+        lines.append(f"jetson: {j.get('model')} | {j.get('l4t')} | power mode {j.get('power_mode')} | "
+                     f"cpu {j.get('cpu_mhz')} MHz gpu {j.get('gpu_mhz')} MHz emc {j.get('emc_mhz')} MHz")
+    for sess in report["sessions"]:
+        shapes = ", ".join(f"{k}{v}" for k, v in sess.get("input_shapes", {}).items())
+        lines.append(f"model {sess['model']}: {sess['precision']} on {'+'.join(sess['providers'])} "
+                     f"input {shapes}")
+    lines.append(f"detector input size {report['input_size']}; budget {budget:.0f} ms "
+                 f"({report['rate_hz']:g} Hz)")
+    hdr = f"{'stage':<9}{'n':>6}{'mean':>9}{'std':>8}{'min':>8}{'p50':>8}{'p95':>8}{'p99':>8}{'max':>8}{'budget%':>9}"
+    lines += ["", hdr, "-" * len(hdr)]
+    order = list(LOOP_STAGES) + ["reid", "train"]
+    names = [n for n in order if n in report["stages"]] + \
+            [n for n in report["stages"] if n not in order]
+    for name in names:
+        s = report["stages"][name]
+        if not s.get("n"):
+            continue
+        share = "" if name in ("reid", "train") else f"{100.0 * s['mean'] / budget:8.1f}%"
+        lines.append(f"{name:<9}{s['n']:>6}{s['mean']:>9.2f}{s['std']:>8.2f}{s['min']:>8.2f}"
+                     f"{s['p50']:>8.2f}{s['p95']:>8.2f}{s['p99']:>8.2f}{s['max']:>8.2f}{share:>9}")
+    e = report["e2e_latency"]
+    if e.get("n"):
+        lines.append(f"{'e2e':<9}{e['n']:>6}{e['mean']:>9.2f}{e['std']:>8.2f}{e['min']:>8.2f}"
+                     f"{e['p50']:>8.2f}{e['p95']:>8.2f}{e['p99']:>8.2f}{e['max']:>8.2f}")
+    lines += ["", f"achieved {report['hz']:.2f} Hz, deadline misses {report['deadline_misses']} "
+              f"({100 * report['deadline_miss_rate']:.2f} %), dropped frames {report['dropped_frames']}, "
+              f"RSS {report['rss_mb']:.0f} MB"]
+    if report.get("train_steps_per_s") is not None:
+        lines.append(f"training {report['train_steps_per_s']} steps/s, worker queue lag "
+                     f"{report['worker_queue_lag']}")
+    return "\n".join(lines)

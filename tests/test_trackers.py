@@ -1,0 +1,315 @@
+"""One suite over all four person trackers (constructed scenes, deterministic)."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from edge_app.config import config_from_dict
+from edge_app.tracking import (TRACKERS, InvalidDetectionsError, Tracker, make_tracker,
+                               sanitize_detections)
+from edge_app.tracking.settings import TrackingSettings
+from edge_app.types import Detections
+
+NAMES = ["sort", "bytetrack", "depth_sort", "appearance"]
+DIM = 16
+
+
+def box(cx, cy, w=60.0, h=180.0):
+    return [cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2]
+
+
+def dets(frame, boxes, scores=None, emb=None, xyz=None, kpts=None) -> Detections:
+    b = np.asarray(boxes, np.float32).reshape(-1, 4)
+    s = np.full(len(b), 0.9, np.float32) if scores is None else np.asarray(scores, np.float32)
+    return Detections(b, s, kpts, None if xyz is None else np.asarray(xyz, float),
+                      None if emb is None else np.asarray(emb, np.float32), frame)
+
+
+def unit(rng, n=1):
+    v = rng.normal(size=(n, DIM))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def settings_for(name, **section_overrides) -> TrackingSettings:
+    s = TrackingSettings(tracker=name)
+    if section_overrides:
+        s = dataclasses.replace(s, **{name: dataclasses.replace(getattr(s, name), **section_overrides)})
+    return s
+
+
+def ids_of(tracks) -> dict:
+    """detection row -> reported track id."""
+    return {t.det_index: t.id for t in tracks}
+
+
+@pytest.fixture(params=NAMES)
+def name(request):
+    return request.param
+
+
+def test_factory_builds_the_configured_tracker(name):
+    tr = make_tracker(config_from_dict({"tracking": {"tracker": name}}).tracking)
+    assert isinstance(tr, TRACKERS[name][0]) and isinstance(tr, Tracker) and tr.name == name
+
+
+def test_empty_frames_then_a_person(name):
+    tr = make_tracker(settings_for(name))
+    for f in range(5):
+        assert tr.update(Detections.empty(f)) == []
+    reported = []
+    for f in range(5, 12):
+        out = tr.update(dets(f, [box(100 + 5 * f, 200)]))
+        reported += [t.id for t in out]
+        assert all(t.det_index == 0 and t.time_since_update == 0 for t in out)
+    assert reported and set(reported) == {1}
+    for f in range(12, 15):
+        assert tr.update(Detections.empty(f)) == []
+
+
+def test_new_tracker_and_reset_start_at_id_1(name):
+    def first_ids(tr):
+        ids = set()
+        for f in range(6):
+            ids |= {t.id for t in tr.update(dets(f, [box(100 + 4 * f, 200), box(400 - 4 * f, 260)]))}
+        return ids
+
+    a = make_tracker(settings_for(name))
+    assert first_ids(a) == {1, 2}
+    b = make_tracker(settings_for(name))  # no shared counter between instances
+    assert first_ids(b) == {1, 2}
+    a.reset()
+    assert first_ids(a) == {1, 2}
+
+
+def gap_settings(name):
+    # SORT's paper value max_age=1 cannot bridge a 3-frame gap: give both SORTs 5 frames.
+    if name in ("sort", "depth_sort"):
+        return settings_for(name, max_age=5)
+    return settings_for(name)
+
+
+def test_person_missing_fewer_than_max_age_frames_keeps_id(name):
+    tr = make_tracker(gap_settings(name))
+    seen = []
+    for f in range(30):
+        missing = 10 <= f < 13  # 3 frames without a detection
+        out = tr.update(Detections.empty(f) if missing else dets(f, [box(100 + 6 * f, 240)]))
+        seen.append([t.id for t in out])
+        if missing:
+            assert out == []
+    before, after = seen[9], seen[-1]
+    assert before == after == [1]
+    assert {i for ids in seen for i in ids} == {1}
+
+
+def test_person_missing_longer_than_max_age_gets_a_new_id(name):
+    s = gap_settings(name)
+    limit = {"sort": s.sort.max_age, "depth_sort": s.depth_sort.max_age,
+             "bytetrack": s.bytetrack.max_lost, "appearance": s.appearance.max_age}[name]
+    tr = make_tracker(s)
+    ids = set()
+    for f in range(10):
+        ids |= {t.id for t in tr.update(dets(f, [box(300, 240)]))}
+    for f in range(10, 10 + limit + 1):
+        tr.update(Detections.empty(f))
+    for f in range(10 + limit + 1, 10 + limit + 10):
+        ids |= {t.id for t in tr.update(dets(f, [box(300, 240)]))}
+    assert ids == {1, 2}
+
+
+def test_two_people_crossing_keep_ids(name):
+    """Straight crossing: motion alone must be enough for every tracker."""
+    tr = make_tracker(settings_for(name))
+    per_frame = []
+    for f in range(40):
+        a, b = box(100 + 8 * f, 240), box(420 - 8 * f, 240)
+        out = tr.update(dets(f, [a, b]))
+        per_frame.append(ids_of(out))
+    start, end = per_frame[5], per_frame[-1]
+    assert len(start) == 2 and start == end
+
+
+def bounce(n=24, speed=6.0):
+    """Two people meet (identical boxes at frame n/2) and turn back: a constant-velocity
+    model predicts they crossed, so motion alone swaps them."""
+    half = n // 2
+    for f in range(n):
+        k = f if f <= half else 2 * half - f
+        yield f, box(240 + speed * k, 300), box(240 + speed * (2 * half - k), 300)
+
+
+@pytest.mark.parametrize("cue", ["depth", "appearance"])
+def test_meet_and_turn_back_needs_the_right_cue(name, cue):
+    """depth_sort keeps ids given depth, appearance given descriptors; the others swap."""
+    rng = np.random.default_rng(3)
+    emb = unit(rng, 2) if cue == "appearance" else None
+    xyz = np.array([[0.3, 0.0, 2.0], [0.3, 0.0, 5.0]]) if cue == "depth" else None
+    tr = make_tracker(settings_for(name))
+    per_frame = [ids_of(tr.update(dets(f, [a, b], emb=emb, xyz=xyz))) for f, a, b in bounce()]
+    start, end = per_frame[5], per_frame[-1]
+    assert len(start) == 2 and len(end) == 2
+    must_win = (name, cue) in {("depth_sort", "depth"), ("appearance", "appearance")}
+    if must_win:
+        assert end == start
+    else:
+        assert end == {0: start[1], 1: start[0]}  # swapped
+
+
+def test_depth_sort_without_depth_is_plain_sort():
+    rng = np.random.default_rng(5)
+    sort = make_tracker(settings_for("sort"))
+    dsort = make_tracker(settings_for("depth_sort"))
+    for f in range(40):
+        n = int(rng.integers(0, 4))
+        b = [box(*c) for c in rng.uniform([100, 200], [500, 300], size=(n, 2))] + [box(100 + 5 * f, 240)]
+        xyz = np.full((len(b), 3), np.nan)
+        xyz[0, 2] = 0.0  # a zero depth that slipped through is ignored too (NaN x)
+        a, d = sort.update(dets(f, b)), dsort.update(dets(f, b, xyz=xyz))
+        assert [(t.id, t.det_index) for t in a] == [(t.id, t.det_index) for t in d]
+        for ta, td in zip(a, d):
+            np.testing.assert_allclose(ta.box, td.box, rtol=1e-6)
+            assert np.isnan(td.velocity).all()  # no made-up camera-frame velocity
+
+
+def test_depth_sort_mixed_depth_never_crashes_and_copies_xyz():
+    tr = make_tracker(settings_for("depth_sort"))
+    for f in range(20):
+        xyz = np.array([[0.1, 0.0, 3.0 + 0.05 * f], [np.nan, np.nan, np.nan]])
+        if f % 3 == 0:
+            xyz[0] = np.nan  # depth drops out now and then
+        out = tr.update(dets(f, [box(100 + 5 * f, 240), box(400, 240)], xyz=xyz))
+        for t in out:
+            np.testing.assert_array_equal(t.xyz, xyz[t.det_index])
+    by_row = ids_of(out)
+    assert len(by_row) == 2
+    v = [t.velocity for t in out if t.det_index == 0][0]
+    # z grows 0.05 m/frame at 5 Hz = 0.25 m/s
+    assert v[2] == pytest.approx(0.25, abs=0.08) and np.isnan(v[1])
+
+
+def test_appearance_embedding_is_best_gallery_match_and_gallery_is_bounded():
+    rng = np.random.default_rng(1)
+    s = settings_for("appearance", gallery_budget=5)
+    tr = make_tracker(s)
+    base = unit(rng)[0]
+    history = []
+    for f in range(12):
+        e = base + 0.1 * rng.normal(size=DIM)
+        e /= np.linalg.norm(e)
+        out = tr.update(dets(f, [box(200 + 3 * f, 240)], emb=e[None]))
+        if out:
+            t = out[0]
+            stored = np.array(history[-5:])
+            best = stored[np.argmax(stored @ e)]
+            np.testing.assert_allclose(t.embedding, best, rtol=1e-6)
+        history.append(e.astype(np.float32))
+    g = tr.gallery(1)
+    assert g.shape == (5, DIM)
+    np.testing.assert_allclose(g, np.array(history[-5:]), rtol=1e-6)
+    with pytest.raises(KeyError):
+        tr.gallery(99)
+
+
+def test_reported_track_fields(name):
+    tr = make_tracker(settings_for(name))
+    kp = np.random.default_rng(0).uniform(0, 100, size=(1, 17, 3)).astype(np.float32)
+    for f in range(8):
+        b = box(100 + 5 * f, 240)
+        out = tr.update(dets(f, [box(500, 100), b], scores=[0.8, 0.95], kpts=np.concatenate([kp, kp + 1]),
+                             xyz=[[np.nan] * 3, [0.0, 0.0, 2.0]]))
+    t = [t for t in out if t.det_index == 1][0]
+    np.testing.assert_allclose(t.box, b, atol=2.0)
+    np.testing.assert_array_equal(t.keypoints, kp[0] + 1)
+    assert t.score == pytest.approx(0.95) and t.confirmed and t.time_since_update == 0
+    assert t.hits == 8 and t.age == 8
+    if name != "depth_sort":
+        assert t.velocity == pytest.approx([5.0, 0.0], abs=0.6)
+
+
+# --------------------------------------------------------------------------- bad input
+
+@pytest.mark.parametrize("bad", [[np.nan, 0, 10, 10], [0, 0, np.inf, 10], [5, 5, 5, 20], [0, 9, 10, 3]],
+                         ids=["nan", "inf", "zero-width", "negative-height"])
+def test_bad_boxes_raise_naming_the_frame(name, bad):
+    tr = make_tracker(settings_for(name))
+    tr.update(dets(6, [box(100, 200)]))
+    with pytest.raises(InvalidDetectionsError, match="frame 7"):
+        tr.update(dets(7, [box(100, 200), bad]))
+    kept, dropped = sanitize_detections(dets(7, [box(100, 200), bad]))
+    assert dropped == 1 and len(kept) == 1
+    assert [t.det_index for t in tr.update(kept)] in ([], [0])
+
+
+def test_nan_score_is_rejected(name):
+    with pytest.raises(InvalidDetectionsError, match="frame 3"):
+        make_tracker(settings_for(name)).update(dets(3, [box(100, 200)], scores=[np.nan]))
+
+
+# --------------------------------------------------------------------------- every key used
+
+def rich_scene(seed=0, n_frames=60):
+    """Six people with noisy (sometimes jumping) boxes, varied scores, misses, drifting
+    descriptors, noisy depth, and one very thin box."""
+    rng = np.random.default_rng(seed)
+    n = 6
+    start = rng.uniform([50, 150, 2.0], [550, 330, 6.0], size=(n, 3))
+    vel = rng.uniform([-6, -1, -0.04], [6, 1, 0.04], size=(n, 3))
+    looks = unit(rng, n)
+    frames = []
+    for f in range(n_frames):
+        pos = start + f * vel
+        keep = rng.random(n) > 0.15
+        jump = (rng.random(n) < 0.1) * rng.uniform(30, 90, n)  # detector glitches
+        b = [box(p[0] + rng.normal(0, 3) + jump[i], p[1] + rng.normal(0, 3), 60 + rng.normal(0, 3),
+                 160 + 10 * i) for i, p in enumerate(pos)]
+        b.append([300, 300, 302, 400])  # a 2-px-wide box: valid unless min_box_px is raised
+        sc = np.r_[rng.uniform(0.05, 1.0, n), 0.9]
+        e = np.r_[looks + 0.25 * rng.normal(size=looks.shape), unit(rng)]
+        e /= np.linalg.norm(e, axis=1, keepdims=True)
+        xyz = np.c_[pos[:, 2:3] * 0.1, np.zeros(n), pos[:, 2] + rng.normal(0, 0.1, n)]
+        xyz = np.r_[xyz, [[np.nan] * 3]]
+        idx = np.r_[np.flatnonzero(keep), n]
+        frames.append(dets(f, np.array(b)[idx], sc[idx], e[idx], xyz[idx]))
+    return frames
+
+
+def signature(s: TrackingSettings):
+    tr = make_tracker(s)
+    out = []
+    try:
+        for d in rich_scene():
+            out.append([(t.id, t.det_index, tuple(np.round(t.box, 2)), tuple(np.round(t.velocity, 3)))
+                        for t in tr.update(d)])
+    except InvalidDetectionsError as e:
+        out.append(str(e))
+    return out
+
+
+# A value that must change behaviour on the rich scene, per key (defaults are the papers').
+PERTURB = {
+    "sort": {"max_age": 4, "min_hits": 1, "iou_threshold": 0.9},
+    "depth_sort": {"max_age": 4, "min_hits": 1, "iou_threshold": 0.9, "gate_probability": 0.6,
+                   "position_std_m": 0.02, "position_init_std_m": 3.0, "velocity_init_std_m": 0.01,
+                   "process_std_m": 0.5, "frame_period_s": 0.04},
+    "bytetrack": {"high_threshold": 0.8, "low_threshold": 0.4, "new_track_threshold": 0.9,
+                  "first_iou_threshold": 0.6, "second_iou_threshold": 0.95, "unconfirmed_iou_threshold": 0.7,
+                  "fuse_score": False, "max_lost": 2, "std_weight_position": 0.2,
+                  "std_weight_velocity": 0.1},
+    "appearance": {"max_age": 2, "n_init": 1, "max_cosine_distance": 0.05, "gate_probability": 0.9999,
+                   "max_iou_distance": 0.3, "gallery_budget": 1, "std_weight_position": 0.2,
+                   "std_weight_velocity": 0.1},
+}
+
+
+def test_every_config_key_changes_behaviour(name):
+    section = getattr(TrackingSettings(), name)
+    keys = {f.name for f in dataclasses.fields(section)}
+    assert keys == set(PERTURB[name]), "a key without a behaviour test (or a stale one)"
+    base = signature(settings_for(name))
+    assert sum(len(x) for x in base) > 50
+    unchanged = [k for k, v in PERTURB[name].items() if signature(settings_for(name, **{k: v})) == base]
+    assert unchanged == []
+    thin = dataclasses.replace(settings_for(name), min_box_px=5.0)
+    assert signature(thin) != base and "frame 0" in signature(thin)[-1]
