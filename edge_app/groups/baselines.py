@@ -10,9 +10,12 @@ units of its own threshold (``d = 1`` on every axis is exactly the REGROUP edge 
 - ``SelfTuningSpectralGroupDetector``: Zelnik-Manor & Perona's local scaling
   ``exp(-d^2 / (sigma_i sigma_j))`` (sigma_i = distance to the 7th neighbour) and the
   number of clusters chosen by how well the rotated eigenvectors align with the axes
-  (their cost ``J = sum Z_ij^2 / max_j Z_ij^2``). We find the rotation with Yu & Shi's
-  discretisation (alternating argmax / Procrustes) instead of their gradient descent over
-  Givens angles: same cost, far cheaper per frame.
+  (their cost ``J = sum Z_ij^2 / max_j Z_ij^2``). Two departures, both ours: the rotation
+  comes from Yu & Shi's discretisation (alternating argmax / Procrustes) instead of
+  gradient descent over Givens angles (same cost, far cheaper per frame); and since with
+  the handful of people in a frame ``J`` keeps falling as C grows (C = n aligns
+  perfectly), ZP's "lowest cost" rule would split everyone, so we take the smallest C
+  whose ``J / n - 1`` is at most ``stsc_cost_tolerance`` (else the lowest-cost C).
 
 Clusters of one person are not groups. A partition into >= 2 clusters means a frame of
 exactly two people never yields a group with these baselines.
@@ -75,12 +78,10 @@ def discretise(x: np.ndarray, iterations: int) -> tuple[np.ndarray, np.ndarray]:
     return np.argmax(z, axis=1), z
 
 
-def alignment_quality(z: np.ndarray) -> float:
-    """1 - normalised ZP cost: 1 when every row of ``z`` lies on one axis."""
-    n, c = z.shape
+def excess_alignment_cost(z: np.ndarray) -> float:
+    """ZP's cost ``J = sum_ij Z_ij^2 / max_j Z_ij^2`` per row, minus 1 (0 = every row on one axis)."""
     m = np.max(np.abs(z), axis=1)
-    cost = float(np.sum((z / np.maximum(m, 1e-12)[:, None]) ** 2))  # in [n, n c]
-    return 1.0 - (cost / n - 1.0) / max(c - 1, 1)
+    return float(np.sum((z / np.maximum(m, 1e-12)[:, None]) ** 2)) / z.shape[0] - 1.0
 
 
 def clusters_to_groups(labels: np.ndarray) -> list[np.ndarray]:
@@ -128,15 +129,15 @@ class SelfTuningSpectralGroupDetector:
         kth = min(s.stsc_neighbour, n - 1)
         sigma = np.maximum(np.sort(d, axis=1)[:, kth], 1e-6)  # column 0 is the point itself
         affinity = np.exp(-(d * d) / (sigma[:, None] * sigma[None, :]))
-        best_q, best_labels = -np.inf, None
-        # With few points C = n aligns perfectly (each point on its own axis) and would
-        # always win, so C is capped at half the people, rounded up (ours, not ZP's).
-        c_max = max(2, min(s.stsc_max_clusters, -(-n // 2)))
+        c_max = max(2, min(s.stsc_max_clusters, n - 1))
         x_all = spectral_embedding(affinity, c_max)
+        best_cost, best_labels = np.inf, None
         for c in range(2, c_max + 1):
             x = x_all[:, :c] / np.maximum(np.linalg.norm(x_all[:, :c], axis=1, keepdims=True), 1e-12)
             labels, z = discretise(x, s.discretisation_iterations)
-            q = alignment_quality(z)
-            if q >= best_q - s.stsc_cost_tolerance:  # ties go to more clusters, as in ZP
-                best_q, best_labels = max(q, best_q), labels
+            cost = excess_alignment_cost(z)
+            if cost < best_cost:
+                best_cost, best_labels = cost, labels
+            if cost <= s.stsc_cost_tolerance:  # the smallest C that aligns well enough
+                break
         return clusters_to_groups(best_labels)

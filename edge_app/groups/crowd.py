@@ -41,8 +41,9 @@ class CrowdIndicator:
 
         ``groups`` are lists of row indices into ``track_ids`` / ``boxes``.
         ``assignment`` maps every track id to a group label (or None): this frame's
-        grouping when not crowded, the most frequent label of the last T frames when
-        crowded (ties go to the most recent).
+        grouping when not crowded, the most frequent label of the last T frames (this
+        one included; ties go to the most recent) when crowded. While crowded the history
+        records the label kept, not the per-frame one.
         """
         ids = [int(t) for t in track_ids]
         if len(ids) != len(np.asarray(boxes).reshape(-1, 4)):
@@ -56,18 +57,23 @@ class CrowdIndicator:
             for m in members:
                 current[m] = label
         history_len = self.settings.crowd.history
+        cif = self.cif(boxes)
+        crowded = cif >= self.settings.crowd.eta
+        assignment = {}
         for t, label in current.items():
             h = self._history.get(t)
             if h is None:
                 h = self._history[t] = deque(maxlen=history_len)
             h.append(label)
+            if crowded:
+                # Keep the label held most often; record what was kept, so a crowd that
+                # lasts longer than T/2 frames does not take over the history.
+                h[-1] = assignment[t] = _most_frequent(h)
+            else:
+                assignment[t] = label
             self._last_seen[t] = self._frame
         self._forget_old(history_len)
-        cif = self.cif(boxes)
-        crowded = cif >= self.settings.crowd.eta
-        if not crowded:
-            return current, False, cif
-        return {t: _most_frequent(self._history[t]) for t in ids}, True, cif
+        return assignment, crowded, cif
 
     def _forget_old(self, horizon: int):
         stale = [t for t, f in self._last_seen.items() if self._frame - f > horizon]

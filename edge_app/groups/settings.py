@@ -53,9 +53,9 @@ class SpectralSettings:
                                    source="ours (frames hold <= 27 people)")
     stsc_neighbour: int = param(7, "local scale sigma_i = distance to this neighbour",
                                 min=1, source="Zelnik-Manor & Perona 2004")
-    stsc_cost_tolerance: float = param(0.001, "prefer more clusters while the alignment quality "
-                                       "is within this of the best", min=0.0,
-                                       source="Zelnik-Manor & Perona's code")
+    stsc_cost_tolerance: float = param(0.01, "take the smallest cluster count whose mean excess "
+                                       "alignment cost J/n - 1 is at most this", min=0.0,
+                                       source="ours (ZP's lowest-cost rule splits small frames)")
     discretisation_iterations: int = param(20, "Yu-Shi rotation iterations per cluster count",
                                            min=1, source="ours")
 
