@@ -33,6 +33,7 @@ class SyntheticSource:
         self.skipped = 0
         self.delivered = 0
         self.release = threading.Event()
+        self.stalled_at = None
         self.closed = False
 
     def read(self):
@@ -41,6 +42,7 @@ class SyntheticSource:
         if self.fail_after is not None and self.delivered >= self.fail_after:
             raise OSError("device vanished (synthetic)")
         if self.stall_after is not None and self.delivered >= self.stall_after:
+            self.stalled_at = time.monotonic()
             self.release.wait()
             return None
         if self.fps:

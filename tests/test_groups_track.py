@@ -56,10 +56,14 @@ def test_crowded_mode_returns_the_most_frequent_label_of_the_last_t_frames(setti
     assignment, crowded, cif = crowd.update([1, 2, 3, 4], close, [[0, 1, 2, 3]])
     assert crowded and cif == 4
     assert assignment == {1: 1, 2: 1, 3: 3, 4: 3}  # history 3, 3, 3, 1 -> 3 for persons 3, 4
-    for _ in range(2):
+    for _ in range(6):  # a crowd longer than T: the kept label was recorded, so it holds
         assignment, _, _ = crowd.update([1, 2, 3, 4], close, [[0, 1, 2, 3]])
-    # window of 4 now holds 3, 1, 1, 1 for person 3: the merged label wins
-    assert assignment[3] == 1
+        assert assignment == {1: 1, 2: 1, 3: 3, 4: 3}
+    assignment, crowded, _ = crowd.update([1, 2, 3, 4], far, [[0, 1], [2, 3]])
+    assert not crowded and assignment == {1: 1, 2: 1, 3: 3, 4: 3}
+    # Not crowded, the per-frame grouping goes straight through (here: nobody grouped).
+    assignment, _, _ = crowd.update([1, 2, 3, 4], far, [])
+    assert assignment == {1: None, 2: None, 3: None, 4: None}
 
 
 # --------------------------------------------------------------------------- tracker

@@ -181,3 +181,33 @@ def test_snapshot_is_immutable_and_independent():
     trainer.step(f[0], v[0], f[1], v[1])
     assert not np.array_equal(snap.params["w_in"], trainer.params["w_in"])
     assert trainer.snapshot().version == snap.version + 1
+
+
+def test_onnx_graph_scores_with_the_current_online_weights():
+    """The exported graph takes the weights as inputs: after training, ORT == numpy."""
+    from pathlib import Path
+
+    import onnxruntime as ort
+
+    from edge_app.config import load_config
+    from edge_app.inference.manifest import find_model
+    from export.reid_cnn import ensure_reid_models
+
+    cfg = load_config()
+    models = ensure_reid_models(cfg, Path(__file__).resolve().parents[1] / "models")
+    rng = np.random.default_rng(9)
+    trainer = ocbp.OnlineTrainer(1280, cfg.reid.model)
+    f = rng.normal(0, 1, (5, 6, 1280)).astype(np.float32)
+    f /= np.linalg.norm(f, axis=2, keepdims=True)
+    v = np.ones((5, 6), np.float32)
+    v[2, 1:4] = 0.0
+    f[v == 0] = 0.0
+    for _ in range(20):
+        trainer.step(f[0], v[0], f[1], v[1])
+    w = trainer.snapshot()
+    ref = w.score(f, v)
+    assert ref[0] > 0.5 > ref[1]  # trained: the graph must see the new weights to agree
+    for prec, tol in (("fp32", 1e-5), ("fp16", 1e-2)):
+        entry = find_model(models, "ocbp", prec)
+        scorer = ocbp.OnnxScorer(ort.InferenceSession(str(entry.path), providers=["CPUExecutionProvider"]))
+        np.testing.assert_allclose(scorer.score(w, f, v), ref, atol=tol, err_msg=prec)

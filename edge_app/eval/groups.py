@@ -161,12 +161,29 @@ def sim_frame_tracks(f) -> list[Track]:
     return tracks
 
 
+def tracked_sim_frame(tracker, f) -> tuple[list[Track], dict]:
+    """Run a person tracker on one sim frame; returns its tracks and track id -> true person id
+    (from the detection each track matched; coasting tracks and false detections get none)."""
+    from edge_app.types import Detections
+    det = Detections(f.boxes.astype(np.float32), np.ones(len(f.boxes), np.float32), None,
+                     f.xyz.astype(np.float32), None, f.index)
+    tracks = tracker.update(det)
+    truth = {}
+    for t in tracks:
+        if t.det_index is not None and f.person_ids[t.det_index] >= 0:
+            truth[int(t.id)] = int(f.person_ids[t.det_index])
+    return tracks, truth
+
+
 def eval_groups(scene_dir: str, method: str, camera: str, config: Config,
-                json_path: Optional[str] = None, max_frames: Optional[int] = None) -> dict:
+                json_path: Optional[str] = None, max_frames: Optional[int] = None,
+                person_tracker: Optional[str] = None) -> dict:
     """Score ``method`` on one ETH/UCY scene (``scene_dir`` holds obsmat.txt + groups.txt).
 
     ``camera``: ``still`` / ``moving`` run the virtual robot camera; person tracks carry
-    the true ids (no person tracker in the loop). ``world`` (regroup-metric only) groups
+    the true ids, or come from ``edge_app.tracking.make_tracker`` when ``person_tracker``
+    names one (``"sort"``, ...; its tracks are mapped to true ids through the detection
+    each matched, for the F1 scores). ``world`` (regroup-metric only) groups
     everyone from the top-down world positions, as T-DANTE does.
     Returns ``f1_23, f1_1, precision_23, recall_23, precision_1, recall_1`` (fractions),
     ``box_pr`` per IoU threshold and ``mot`` (group tracks; virtual camera only).
@@ -204,13 +221,23 @@ def eval_groups(scene_dir: str, method: str, camera: str, config: Config,
         pipeline = GroupPipeline(settings)
         mot = GroupMOT()
         crowded_frames = 0
+        tracker = None
+        if person_tracker:
+            from edge_app.tracking import make_tracker
+            tracker = make_tracker(dataclasses.replace(config.tracking, tracker=person_tracker))
+            figures["person_tracks"] = person_tracker
         for f in cam.frames(max_frames):
-            tracks = sim_frame_tracks(f)
+            if tracker is None:
+                tracks, true_id = sim_frame_tracks(f), None
+            else:
+                tracks, true_id = tracked_sim_frame(tracker, f)
             groups, _, crowded = pipeline.update(tracks, (sim.image_width, sim.image_height))
             crowded_frames += int(crowded)
             box_of = {t.id: t.box for t in tracks}
             detected = pipeline.last_detected
             det_boxes = np.array([_union_box(np.array([box_of[m] for m in g])) for g in detected]).reshape(-1, 4)
+            if true_id is not None:  # score membership in true person ids; unmatched tracks get -id
+                detected = [[true_id.get(m, -m) for m in g] for g in detected]
             vis_box = dict(zip(f.visible_ids.tolist(), f.visible_boxes))
             truth = [m for _, m in f.true_groups]
             true_boxes = np.array([_union_box(np.array([vis_box[m] for m in g])) for g in truth]).reshape(-1, 4)

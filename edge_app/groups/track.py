@@ -35,11 +35,12 @@ _ASPECT_MEAS_STD = 1e-1
 _INIT_POS_FACTOR = 2.0
 _INIT_VEL_FACTOR = 10.0
 _INFEASIBLE = 1e9
+_MIN_BOX_HEIGHT_PX = 1.0  # the noise scales with h: a degenerate box must not zero it
 
 
 def box_to_xyah(box: np.ndarray) -> np.ndarray:
     x1, y1, x2, y2 = (float(v) for v in box)
-    h = max(y2 - y1, 1e-6)
+    h = max(y2 - y1, _MIN_BOX_HEIGHT_PX)
     return np.array([0.5 * (x1 + x2), 0.5 * (y1 + y2), (x2 - x1) / h, h])
 
 
@@ -60,20 +61,20 @@ class BoxKalmanFilter:
         self.H = np.eye(4, 8)
 
     def initiate(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        h = z[3]
+        h = max(z[3], _MIN_BOX_HEIGHT_PX)
         std = [_INIT_POS_FACTOR * self.sp * h, _INIT_POS_FACTOR * self.sp * h, _ASPECT_STD,
                _INIT_POS_FACTOR * self.sp * h, _INIT_VEL_FACTOR * self.sv * h,
                _INIT_VEL_FACTOR * self.sv * h, _ASPECT_VEL_STD, _INIT_VEL_FACTOR * self.sv * h]
         return np.r_[z, np.zeros(4)], np.diag(np.square(std))
 
     def predict(self, mean, cov):
-        h = mean[3]
+        h = max(mean[3], _MIN_BOX_HEIGHT_PX)
         q = np.square([self.sp * h, self.sp * h, _ASPECT_STD, self.sp * h,
                        self.sv * h, self.sv * h, _ASPECT_VEL_STD, self.sv * h])
         return self.F @ mean, self.F @ cov @ self.F.T + np.diag(q)
 
     def project(self, mean, cov):
-        h = mean[3]
+        h = max(mean[3], _MIN_BOX_HEIGHT_PX)
         r = np.square([self.sp * h, self.sp * h, _ASPECT_MEAS_STD, self.sp * h])
         return self.H @ mean, self.H @ cov @ self.H.T + np.diag(r)
 

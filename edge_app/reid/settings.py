@@ -92,7 +92,8 @@ class TargetSettings:
                                 "(paper: 1; public code asks for several)", min=1, source=OCBP_CODE)
     min_train_steps: int = param(50, "training steps before the model may re-identify", min=0,
                                  source="design choice")
-    min_positives: int = param(3, "positive samples before the model may re-identify", min=1,
+    min_positives: int = param(3, "positive samples received (stored or merged) before the model may "
+                               "re-identify", min=1,
                                source="design choice")
     exclusion: bool = param(True, "ids seen as non-target while the target was visible are never "
                             "candidates", source=OCBP)
@@ -142,3 +143,6 @@ class ReIDSettings:
     target: TargetSettings = section(TargetSettings, "target state machine")
     transform: TransformSettings = section(TransformSettings, "3-D target in the map frame")
     workers: WorkerSettings = section(WorkerSettings, "training and re-ID worker threads")
+    ccf_train_steps: int = param(300, "`edge-app eval target --ccf`: total training steps on moments 1-10 "
+                                 "(samples arrive one by one, train_steps_per_sample after each, then the "
+                                 "rest)", min=1, source="design choice")

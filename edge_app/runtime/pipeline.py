@@ -85,14 +85,19 @@ class ManualTarget:
 
     def __init__(self):
         self.target_id: Optional[int] = None
+        self._ids: list = []
 
     def select(self, track_id: Optional[int]) -> None:
+        if track_id is not None and track_id not in self._ids:
+            raise ValueError(f"target id {track_id} is not a current track "
+                             f"(current ids: {sorted(self._ids) or 'none'})")
         self.target_id = track_id
 
-    def update(self, frame, tracks, **_) -> TargetState:
+    def update(self, frame, tracks, feature_maps=None) -> TargetState:
+        self._ids = [t.id for t in tracks or []]
         if self.target_id is None:
             return TargetState()
-        present = any(t.id == self.target_id for t in tracks or [])
+        present = self.target_id in self._ids
         return TargetState(id=self.target_id if present else None,
                            state="tracking" if present else "lost")
 
@@ -276,7 +281,7 @@ class Pipeline:
         target = TargetState()
         if st.target is not None and tracks is not None:
             with sw("target"):
-                target = st.target.update(frame, tracks, detections=det, feature_maps=maps)
+                target = st.target.update(frame, tracks, feature_maps=maps)
         return FrameResult(frame=frame.index, t=frame.t, detections=det, tracks=tracks,
                            groups=groups, person_group=person_group, crowded=crowded,
                            target=target)
@@ -457,10 +462,12 @@ class Pipeline:
         self.timing.unreadable_frames = int(getattr(self.source, "skipped", 0))
         workers = self._workers()
         stages = {}
-        for name in ("reid", "train"):
+        for name in ("reid", "train"):  # the target workers' own timings (OCBP Table II)
             s = workers.get(f"{name}_ms")
-            if isinstance(s, dict) and "n" in s:
-                stages[name] = s
+            if isinstance(s, dict) and s.get("n"):
+                stages[name] = {k: (round(v, 3) if isinstance(v, float) else v) for k, v in s.items()}
+        queues = workers.get("queues") or {}
+        lag = workers.get("reid_lag_ms") or {}
         doc = self.timing.summary(workers, extra={
             "providers": self.stages.providers(),
             "sessions": self.stages.sessions(),
@@ -472,7 +479,11 @@ class Pipeline:
             "frame_errors": self.frame_errors,
             "source_error": self.source_error,
             "stages_missing": self.stages.missing,
-            "worker_queue_lag": workers.get("queue_lag", workers.get("output_queue_lag")),
+            # how far the workers trail the loop: re-ID result age, pending training samples,
+            # and the deepest output queue (frames)
+            "worker_queue_lag": {"reid_lag_ms_p95": lag.get("p95"),
+                                 "train_samples_pending": queues.get("samples_pending"),
+                                 "output_frames_pending": workers.get("output_queue_lag", 0)},
             "train_steps_per_s": workers.get("train_steps_per_s"),
             "outputs": {o.name: o.stats() for o in self.outputs},
             "rss_mb_start": round(self.rss_start, 1),
@@ -490,15 +501,15 @@ class Pipeline:
     def _shutdown(self) -> dict:
         """Stop workers, grabber and control; flush and close outputs; write timing.json."""
         timeout = self.rt.worker_join_timeout_s
-        summary = self.summary()
         if self.control is not None:
             self.control.close(timeout)
+        if self.grabber is not None:
+            self.grabber.close(timeout)
+        summary = self.summary()  # after the grabber stopped (exact drops), before the workers
         try:
             self.stages.close(timeout)
         except Exception as e:  # noqa: BLE001 - closing must go on to the outputs
             log.error("closing the stages failed: %s", e)
-        if self.grabber is not None:
-            self.grabber.close(timeout)
         try:
             self.source.close()
         except Exception as e:  # noqa: BLE001
@@ -533,12 +544,13 @@ def run_pipeline(cfg, source_uri: str, out_dir: str, max_frames: Optional[int] =
 
 
 def profile_pipeline(cfg, source_uri: str, frames: int = 100, warmup: int = 10,
-                     json_path: Optional[str] = None) -> dict:
+                     json_path: Optional[str] = None, *, stages: Optional[Stages] = None,
+                     source=None) -> dict:
     """``edge-app profile``: ``frames`` frames after ``warmup``, no files written; the report
     has the foundation keys (hz, providers, stages) plus deadline_miss_rate, e2e_p95_ms,
     dropped_frames, rss_mb, the precision/input size of each model and the host."""
     req = RunRequest(source_uri=source_uri, out_dir=None, max_frames=frames, warmup_frames=warmup)
-    pipe = Pipeline.from_config(cfg, req)
+    pipe = Pipeline.from_config(cfg, req, stages=stages, source=source)
     s = pipe.run()
     report = {
         "hz": s["achieved_hz"],
@@ -550,6 +562,7 @@ def profile_pipeline(cfg, source_uri: str, frames: int = 100, warmup: int = 10,
         "providers": s["providers"],
         "sessions": s["sessions"],
         "input_size": cfg.detector.imgsz,
+        "unreadable_frames": s["unreadable_frames"],
         "precision": sorted({x["precision"] for x in s["sessions"]}),
         "stages": s["stages"],
         "e2e_latency": s["e2e_latency"],

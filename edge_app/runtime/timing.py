@@ -93,6 +93,7 @@ class RunTiming:
         self.media_start: Optional[float] = None
         self.media_last: Optional[float] = None
         self.media_offset = 0.0  # a looping file restarts its clock; keep media time rising
+        self.media_step = 0.0
         self.realtime_lag_s = 0.0
 
     def add(self, stage: str, ms: float) -> None:
@@ -114,8 +115,11 @@ class RunTiming:
                 self.media_start = media_t
                 self.wall_at_media_start = now
             elif media_t + self.media_offset < self.media_last:
-                self.media_offset = self.media_last - media_t
+                # one frame step past the last frame, as the file's previous step was
+                self.media_offset = self.media_last - media_t + self.media_step
             media_t += self.media_offset
+            if self.media_last is not None and media_t > self.media_last:
+                self.media_step = media_t - self.media_last
             self.media_last = media_t
             # how far processing trails the source's own clock (files read in order)
             self.realtime_lag_s = (now - self.wall_at_media_start) - (media_t - self.media_start)
@@ -178,9 +182,14 @@ class RunTiming:
         if self.e2e.n:
             parts.append(f"e2e_p95={self.e2e.percentile(95):.1f}ms")
         parts += [f"misses={self.deadline_misses}", f"dropped={self.dropped_frames}"]
-        for k in ("queue_lag", "train_steps_per_s"):
-            if workers and workers.get(k) is not None:
-                parts.append(f"{k}={workers[k]}")
+        w = workers or {}
+        if w.get("train_steps_per_s") is not None:
+            parts.append(f"train={float(w['train_steps_per_s']):.1f}steps/s")
+        lag = (w.get("reid_lag_ms") or {}).get("p95")
+        if lag is not None:
+            parts.append(f"reid_lag_p95={lag:.0f}ms")
+        if w.get("output_queue_lag"):
+            parts.append(f"out_lag={w['output_queue_lag']}")
         return " ".join(parts)
 
 

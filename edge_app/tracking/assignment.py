@@ -59,7 +59,11 @@ def linear_assignment(cost: np.ndarray, max_cost: float | None = None,
     priced = np.where(ok, cost, big)
     rows, cols = linear_sum_assignment(priced)
     keep = ok[rows, cols]
-    matches = np.stack([rows[keep], cols[keep]], axis=1).astype(np.intp)
-    unmatched_rows = np.setdiff1d(np.arange(n_rows), matches[:, 0])
-    unmatched_cols = np.setdiff1d(np.arange(n_cols), matches[:, 1])
-    return matches, unmatched_rows, unmatched_cols
+    rows, cols = rows[keep], cols[keep]
+    free_rows = np.ones(n_rows, dtype=bool)
+    free_rows[rows] = False
+    free_cols = np.ones(n_cols, dtype=bool)
+    free_cols[cols] = False
+    matches = np.empty((len(rows), 2), dtype=np.intp)
+    matches[:, 0], matches[:, 1] = rows, cols
+    return matches, np.flatnonzero(free_rows), np.flatnonzero(free_cols)

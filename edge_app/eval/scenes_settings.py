@@ -1,0 +1,115 @@
+"""Settings of the benchmark scenes (edge_app.eval.scenes) and their sprite bank (eval.sprites)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from edge_app.config import ConfigError, param
+
+OURS = "ours"
+
+
+@dataclass
+class ScenesSettings:
+    # --- camera
+    image_width: int = param(640, "rendered image width (px)", min=64, source="issue 7 (640x480)")
+    image_height: int = param(480, "rendered image height (px)", min=64, source="issue 7 (640x480)")
+    focal_px: float = param(460.0, "focal length fx = fy (px)", min=1.0,
+                            source="RealSense D435 colour, 69 deg HFOV at 640 px (as eval.sim)")
+    camera_height_m: float = param(1.2, "camera height above the ground", min=0.1,
+                                   source="data README (robot camera 1.2 m high)")
+    pitch_deg: float = param(0.0, "camera pitch, positive looks down", min=-45.0, max=45.0,
+                             source="data README (level camera)")
+    follow_distance_m: float = param(1.4, "'following' camera: distance behind the target", min=0.3,
+                                     source="OCBP paper (robot follows at 1.4 m)")
+    heading_smoothing: float = param(0.3, "'following' camera: weight of the newest walking direction "
+                                     "in the camera heading (exponential smoothing per frame)",
+                                     min=0.01, max=1.0, source=OURS)
+    still_margin_m: float = param(1.0, "'still' camera stands this far outside the scene's extent",
+                                  min=0.0, source="eval.sim still_margin_m")
+    # --- time
+    render_hz: float = param(5.0, "rendered frames per second (trajectories interpolated linearly "
+                             "between the 0.4 s annotations)", min=0.5, max=50.0,
+                             source="main loop rate (5 Hz)")
+    window_frames: int = param(80, "rendered frames per scene", min=2, source=OURS)
+    min_target_s: float = param(8.0, "the target must be annotated for at least this long in the window",
+                                min=0.0, source=OURS)
+    # --- people
+    person_height_m: float = param(1.7, "height of a person (the sprite's foreground is scaled to it)",
+                                   min=0.1, source="data README (1.7 m x 0.5 m people)")
+    person_width_m: float = param(0.5, "nominal person width (selection of who is in view)", min=0.05,
+                                  source="data README (1.7 m x 0.5 m people)")
+    near_clip_m: float = param(0.3, "people closer than this (depth) are not drawn", min=0.01, source=OURS)
+    min_visible: float = param(0.5, "a person is in the ground truth when at least this share of its "
+                               "foreground is unoccluded and inside the image", min=0.0, max=1.0,
+                               source="MOT17 (visibility < 0.5 counts as hard)")
+    min_box_height_px: float = param(40.0, "people whose rendered box is lower are left out of the "
+                                     "ground truth", min=0.0, source="REGROUP code (min_detection_height 40)")
+    target_crossings: int = param(2, "distractors walking between camera and target (walkers are "
+                                  "added when the trajectories hold fewer natural crossings)", min=0,
+                                  source="issue 7 (at least twice per scene)")
+    first_crossing_s: float = param(6.0, "no crossing before this time (the target model trains first)",
+                                    min=0.0, source=OURS)
+    crossing_depth_fraction: float = param(0.55, "a crossing distractor passes at this fraction of the "
+                                           "camera-target distance", min=0.1, max=0.9, source=OURS)
+    crossing_speed_mps: float = param(1.3, "walking speed of a crossing distractor", min=0.1,
+                                      source="typical walking speed")
+    crossing_length_m: float = param(8.0, "length of a crossing distractor's straight walk", min=1.0,
+                                     source=OURS)
+    look_alike_distractors: int = param(2, "other people (nearest the target) dressed as the ccf "
+                                        "negatives, besides the crossing walkers", min=0, source=OURS)
+    group_shared_style: float = param(0.5, "probability that all members of a group wear one clothing "
+                                      "style (one sprite identity)", min=0.0, max=1.0, source=OURS)
+    sprite_change_frames: int = param(5, "frames between switches to the next crop of a sprite identity",
+                                      min=1, source=OURS)
+    # --- background and depth
+    background_still: str = param("vtest", "background of 'still' scenes: vtest.avi's empty plate "
+                                  "(median of frames) or a rendered floor", choices=["vtest", "floor"],
+                                  source="issue 7")
+    background_following: str = param("floor", "background of 'following' scenes (a floor moves with "
+                                      "the camera; a flat plate would not)", choices=["vtest", "floor"],
+                                      source="issue 7")
+    floor_tile_m: float = param(0.6, "floor tile size", min=0.05, source=OURS)
+    wall_distance_m: float = param(12.0, "the background above the horizon is a wall this far in front "
+                                   "(its synthetic depth)", min=1.0, source=OURS)
+    max_depth_m: float = param(10.0, "synthetic depth beyond this reads as no reading (0)", min=0.5,
+                               source="RealSense D435 usable range ~10 m")
+    jpeg_quality: int = param(90, "JPEG quality of the colour stream in scene.mcap", min=10, max=100,
+                              source="edge_app.sources.recording default")
+    write_video: bool = param(False, "also write video.mp4 (colour only)", source=OURS)
+    # --- sprite bank
+    bank_dir: str = param("sprites", "sprite bank folder, relative to export.cache_dir", source=OURS)
+    bank_imgsz: int = param(1280, "detector input size used to cut people out of vtest.avi", min=320,
+                            source="issue 7 (detected at high resolution)")
+    bank_models_dir: str = param("models-1280", "where the high-resolution detector is exported "
+                                 "(relative to export.cache_dir)", source=OURS)
+    bank_frame_step: int = param(5, "vtest.avi frames between detections for the bank", min=1, source=OURS)
+    bank_min_score: float = param(0.75, "a crop is kept only above this detector score", min=0.0, max=1.0,
+                                  source=OURS)
+    bank_min_height_px: float = param(90.0, "a crop is kept only when at least this tall", min=8.0,
+                                      source=OURS)
+    bank_border_px: float = param(6.0, "a crop closer than this to the image border is truncated: dropped",
+                                  min=0.0, source=OURS)
+    bank_clearance: float = param(0.15, "a crop is dropped when another box, grown by this fraction of "
+                                  "its size, overlaps it", min=0.0, source=OURS)
+    bank_keypoint_conf: float = param(0.5, "keypoint confidence that counts as seen", min=0.0, max=1.0,
+                                      source=OURS)
+    bank_min_keypoints: int = param(11, "a crop needs at least this many seen keypoints", min=0, max=17,
+                                    source=OURS)
+    bank_crops_per_person: int = param(6, "crops kept per tracked vtest person (spread over its track)",
+                                       min=1, source=OURS)
+    bank_min_track_crops: int = param(3, "vtest tracks with fewer clean crops are dropped", min=1,
+                                      source=OURS)
+    bank_max_people: int = param(40, "vtest people kept in the bank", min=1, source=OURS)
+    grabcut_iterations: int = param(5, "OpenCV GrabCut iterations per crop", min=1,
+                                    source="OpenCV grabCut sample")
+    grabcut_pad: float = param(0.12, "background margin around a box given to GrabCut (fraction of size)",
+                               min=0.0, source=OURS)
+    min_mask_fill: float = param(0.25, "a mask covering less than this share of its box is a failed cut "
+                                 "(the crop is dropped)", min=0.0, max=1.0, source=OURS)
+    plate_frames: int = param(60, "vtest.avi frames whose median is the empty background plate", min=3,
+                              source=OURS)
+
+    def validate(self):
+        if self.image_width % 2 or self.image_height % 2:
+            raise ConfigError(f"image size {self.image_width}x{self.image_height} must be even "
+                              "(video encoders need it)")

@@ -1,0 +1,96 @@
+"""MOT15 readers/writers and scoring against published figures on the shared TUD files."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from edge_app.eval.mot import eval_mot, format_mot_table
+from edge_app.tracking.mot_io import (MotFormatError, MotTable, detections_per_frame, read_mot,
+                                      write_mot)
+from edge_app.tracking.settings import TrackingSettings
+
+MOT15 = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mot15"
+SEQS = [str(MOT15 / "TUD-Campus"), str(MOT15 / "TUD-Stadtmitte")]
+needs_data = pytest.mark.skipif(not MOT15.exists(), reason="../shared/data/mot15 not present")
+
+
+@needs_data
+def test_reference_result_reproduces_motmetrics_and_trackeval(tmp_path):
+    out = tmp_path / "fig.json"
+    fig = eval_mot(SEQS, "file", TrackingSettings(), json_path=str(out))
+    o = fig["OVERALL"]
+    # motmetrics' own test_motchallenge_files, OVERALL
+    expected = {"IDF1": 0.624296, "IDP": 0.799176, "IDR": 0.512211, "Rcll": 0.602640, "Prcn": 0.940268,
+                "MOTA": 0.555116, "MOTP": 0.330177}
+    for k, v in expected.items():
+        assert o[k] == pytest.approx(v, abs=1e-6), k
+    assert {k: o[k] for k in ("GT", "MT", "PT", "ML", "FP", "FN", "IDs", "FM")} == \
+        {"GT": 18, "MT": 6, "PT": 10, "ML": 2, "FP": 58, "FN": 602, "IDs": 14, "FM": 13}
+    assert round(o["HOTA"], 3) == 0.400  # mmtracking's TrackEval assertion
+    on_disk = json.loads(out.read_text())
+    assert set(on_disk["per_sequence"]) == {"TUD-Campus", "TUD-Stadtmitte"}
+    assert isinstance(on_disk["OVERALL"]["IDs"], int) and isinstance(on_disk["OVERALL"]["MOTA"], float)
+    for key in ("MOTA", "MOTP", "IDF1", "IDs", "FP", "FN", "MT", "ML", "Rcll", "Prcn", "HOTA"):
+        assert key in on_disk["per_sequence"]["TUD-Campus"]
+    assert "OVERALL" in format_mot_table(fig) and "TUD-Campus" in format_mot_table(fig)
+
+
+@needs_data
+def test_our_sort_matches_the_published_sort_row_on_tud_campus():
+    fig = eval_mot(SEQS[:1], "sort", TrackingSettings())
+    dev = fig["per_sequence"]["TUD-Campus"]["devkit"]   # TrackEval CLEAR = MOT devkit
+    assert abs(dev["MOTA"] * 100 - 62.7) <= 2.0
+    assert abs(dev["IDs"] - 6) <= 3
+    # motmetrics agrees with the devkit on MOTA/IDs/FP/FN (it counts MT/FM/MOTP differently)
+    mm = fig["per_sequence"]["TUD-Campus"]
+    assert mm["MOTA"] == pytest.approx(dev["MOTA"], abs=1e-9)
+    assert (mm["IDs"], mm["FP"], mm["FN"]) == (dev["IDs"], dev["FP"], dev["FN"])
+
+
+@needs_data
+def test_scoring_a_written_result_file_gives_the_same_figures(tmp_path):
+    direct = eval_mot(SEQS[:1], "bytetrack", TrackingSettings(), save_results_dir=str(tmp_path))
+    again = eval_mot(SEQS[:1], "file", TrackingSettings(),
+                     result_files={"TUD-Campus": str(tmp_path / "TUD-Campus.txt")})
+    for k in ("MOTA", "IDF1", "HOTA", "IDs", "FP", "FN"):
+        assert again["OVERALL"][k] == pytest.approx(direct["OVERALL"][k], abs=1e-3), k
+
+
+def test_perfect_and_empty_results_score_as_expected(tmp_path):
+    seq = tmp_path / "SEQ"
+    (seq / "gt").mkdir(parents=True)
+    (seq / "det").mkdir()
+    rows = [f"{f},{i},{10 + 5 * f + 100 * i},50,40,100,1,-1,-1,-1" for f in range(1, 11) for i in (1, 2)]
+    (seq / "gt" / "gt.txt").write_text("\n".join(rows) + "\n")
+    (seq / "perfect.txt").write_text("\n".join(rows) + "\n")
+    (seq / "empty.txt").write_text("")
+    p = eval_mot([str(seq)], "file", result_files={"SEQ": str(seq / "perfect.txt")})["OVERALL"]
+    assert (p["MOTA"], p["IDF1"], p["IDs"], p["FP"], p["FN"], p["MT"]) == (1.0, 1.0, 0, 0, 0, 2)
+    assert p["HOTA"] == pytest.approx(1.0)
+    e = eval_mot([str(seq)], "file", result_files={"SEQ": str(seq / "empty.txt")})["OVERALL"]
+    assert (e["FN"], e["FP"], e["ML"], e["HOTA"]) == (20, 0, 2, 0.0)
+
+
+def test_mot_io_round_trip_and_frames(tmp_path):
+    t = MotTable(np.array([2, 1, 1]), np.array([7, 3, 4]), np.array([[1, 2, 3, 4], [5, 6, 7, 8], [0, 0, 1, 1.5]]),
+                 np.array([0.5, 0.25, 1.0]))
+    p = tmp_path / "r.txt"
+    write_mot(str(p), t)
+    back = read_mot(str(p))
+    assert back.frames.tolist() == [1, 1, 2] and back.ids.tolist() == [3, 4, 7]
+    np.testing.assert_allclose(back.tlwh[2], [1, 2, 3, 4])
+    per = detections_per_frame(back, n_frames=3)
+    assert [len(d) for d in per] == [2, 1, 0] and [d.frame_index for d in per] == [1, 2, 3]
+    np.testing.assert_allclose(per[1].boxes[0], [1, 2, 4, 6])  # x1 y1 x2 y2
+
+
+@pytest.mark.parametrize("line,msg", [("1,2,3", "at least 7 columns"), ("1,-1,a,2,3,4,1", "not a number"),
+                                      ("0,-1,1,2,3,4,1", "frame must be"), ("1,-1,nan,2,3,4,1", "NaN")])
+def test_mot_reader_names_file_and_line(tmp_path, line, msg):
+    p = tmp_path / "det.txt"
+    p.write_text("1,-1,1,2,3,4,0.9\n" + line + "\n")
+    with pytest.raises(MotFormatError, match=rf"det.txt:2: .*{msg}"):
+        read_mot(str(p))

@@ -1,0 +1,192 @@
+"""Outputs: frames.jsonl, results MCAP (JSON and ROS 2), ZeroMQ PUB, annotated video."""
+import json
+import time
+
+import cv2
+import numpy as np
+import pytest
+import zmq
+
+from edge_app.runtime.outputs.base import ThreadedOutput
+from edge_app.runtime.outputs.jsonl import JsonlOutput
+from edge_app.runtime.outputs.mcap_results import McapResults, read_results
+from edge_app.runtime.outputs.video import VideoOutput, draw
+from edge_app.runtime.outputs.zmq_pub import ZmqPublisher
+from edge_app.types import Detections, FrameResult, TargetState, Track
+
+
+def record(i, target_xyz=(1.0, 0.0, 2.5)):
+    kp = [[60.0 + k, 30.0 + 4 * k, 0.9] for k in range(17)]
+    return {"schema": 1, "frame": i, "t": i * 0.2,
+            "persons": [{"id": 3, "box": [40.0, 20.0, 90.0, 110.0], "score": 0.9, "keypoints": kp,
+                         "xyz": [0.5, 0.1, 3.0], "group": 1},
+                        {"id": 5, "box": [100.0, 25.0, 140.0, 110.0], "score": 0.8, "keypoints": None,
+                         "xyz": None, "group": 1}],
+            "groups": [{"id": 1, "box": [40.0, 20.0, 140.0, 110.0], "members": [3, 5]}],
+            "crowded": False,
+            "target": {"id": 3, "state": "tracking", "score": 0.97,
+                       "xyz_map": list(target_xyz) if target_xyz else None, "velocity_map": None},
+            "timing_ms": {"detect": 80.0}}
+
+
+def image():
+    img = np.zeros((120, 160, 3), np.uint8)
+    img[:, :80] = (30, 90, 160)
+    return img
+
+
+def test_jsonl_lines_parse_and_are_flushed_before_close(tmp_path):
+    out = JsonlOutput(tmp_path / "frames.jsonl", flush_every_s=0.05)
+    for i in range(5):
+        out.submit(record(i))
+    time.sleep(0.4)
+    # a crash now would keep these: they are on disk before close
+    assert len((tmp_path / "frames.jsonl").read_text().splitlines()) == 5
+    out.close()
+    lines = [json.loads(x) for x in (tmp_path / "frames.jsonl").read_text().splitlines()]
+    assert [r["frame"] for r in lines] == list(range(5)) and lines[0] == record(0)
+
+
+def test_jsonl_rotates_past_its_size_limit(tmp_path):
+    out = JsonlOutput(tmp_path / "frames.jsonl", max_bytes=3000)
+    for i in range(10):
+        out.submit(record(i))
+    out.close()
+    old = (tmp_path / "frames.jsonl.1").read_text().splitlines()
+    new = (tmp_path / "frames.jsonl").read_text().splitlines()
+    assert out.rotations >= 2
+    frames = [json.loads(x)["frame"] for x in old + new]   # the newest lines, none lost at the seam
+    assert frames == list(range(10 - len(frames), 10)) and len(frames) < 10
+    assert (tmp_path / "frames.jsonl.1").stat().st_size >= 3000
+
+
+def test_jsonl_refuses_nan_rather_than_writing_invalid_json(tmp_path):
+    out = JsonlOutput(tmp_path / "frames.jsonl")
+    bad = record(0)
+    bad["t"] = float("nan")
+    out.submit(bad)
+    out.submit(record(1))
+    out.close()
+    lines = (tmp_path / "frames.jsonl").read_text().splitlines()
+    assert [json.loads(x)["frame"] for x in lines] == [1] and out.errors == 1
+
+
+def test_mcap_json_results_and_thumbnails_reopen(tmp_path):
+    from mcap.reader import make_reader
+
+    path = tmp_path / "results.mcap"
+    out = McapResults(path, ros2=False, thumbnails=True, thumbnail_width=80)
+    for i in range(4):
+        out.submit(record(i), image())
+    out.close()
+    assert read_results(path) == [record(i) for i in range(4)]
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        topics = {c.topic: (c.message_encoding, summary.schemas[c.schema_id].name)
+                  for c in summary.channels.values()}
+        assert topics["/edge_app/frame"] == ("json", "edge_app.FrameResult")
+        assert topics["/edge_app/thumbnail"] == ("json", "foxglove.CompressedImage")
+        assert summary.statistics.message_count == 8
+        thumbs = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/edge_app/thumbnail"])]
+    import base64
+
+    jpg = cv2.imdecode(np.frombuffer(base64.b64decode(thumbs[0]["data"]), np.uint8), cv2.IMREAD_COLOR)
+    assert jpg.shape == (60, 80, 3) and thumbs[0]["format"] == "jpeg"
+    assert thumbs[1]["timestamp"] == {"sec": 0, "nsec": 200_000_000}
+
+
+def test_mcap_ros2_encoding_decodes_with_mcap_ros2(tmp_path):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    path = tmp_path / "results.mcap"
+    out = McapResults(path, ros2=True, thumbnails=True, thumbnail_width=80)
+    for i in range(3):
+        out.submit(record(i, target_xyz=None if i == 1 else (1.0, 0.0, 2.5)), image())
+    out.close()
+    with open(path, "rb") as fh:
+        assert make_reader(fh).get_header().profile == "ros2"
+    msgs = {}
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for _, channel, _, msg in reader.iter_decoded_messages():
+            msgs.setdefault(channel.topic, []).append(msg)
+    assert [json.loads(s.data)["frame"] for s in msgs["/edge_app/frame"]] == [0, 1, 2]
+    poses = msgs["/edge_app/persons"][0].poses
+    assert len(poses) == 1 and poses[0].position.z == pytest.approx(3.0)   # person 5 has no xyz
+    assert len(msgs["/edge_app/target"]) == 2                                # frame 1: no map position
+    assert msgs["/edge_app/target"][0].header.frame_id == "map"
+    img = msgs["/edge_app/thumbnail/compressed"][2]
+    assert img.format == "jpeg" and img.header.stamp.nanosec == 400_000_000
+    dec = cv2.imdecode(np.frombuffer(bytes(img.data), np.uint8), cv2.IMREAD_COLOR)
+    assert dec.shape == (60, 80, 3)
+
+
+def test_zmq_pub_topics_reach_a_subscriber_and_no_subscriber_costs_nothing():
+    ctx = zmq.Context.instance()
+    pub = ZmqPublisher("tcp://127.0.0.1:*", topic="robot1")
+    sub = ctx.socket(zmq.SUB)
+    sub.setsockopt(zmq.RCVTIMEO, 3000)
+    sub.connect(pub.endpoint)
+    sub.setsockopt(zmq.SUBSCRIBE, b"robot1/")
+    time.sleep(0.3)   # slow joiner: let the subscription reach the publisher
+    pub.submit(record(7))
+    got = {}
+    for _ in range(2):
+        topic, body = sub.recv_multipart()
+        got[topic] = json.loads(body)
+    assert got[b"robot1/frame"] == record(7)
+    assert got[b"robot1/target"] == {"frame": 7, "t": record(7)["t"], "target": record(7)["target"]}
+    sub.close()
+    t0 = time.perf_counter()
+    for i in range(500):             # nobody listening: never blocks
+        pub.submit(record(i))
+    assert time.perf_counter() - t0 < 0.5
+    assert pub.close()
+
+
+def test_draw_marks_boxes_groups_and_target():
+    res = FrameResult(frame=0, t=0.0, detections=Detections.empty(),
+                      tracks=[Track(id=3, box=np.array([40, 20, 90, 110.0]), score=0.9)],
+                      target=TargetState(id=3, state="tracking"))
+    img = image()
+    out = draw(img, res)
+    assert out.shape == img.shape and not np.shares_memory(out, img)
+    assert np.array_equal(img, image())                  # input untouched
+    assert tuple(out[60, 40]) == (0, 0, 255)             # the target's box edge is red
+    assert np.array_equal(out[5, 150], img[5, 150])      # far from everything: unchanged
+    out2 = draw(img, record(0))                          # the jsonl dict works too
+    assert tuple(out2[20, 120]) == (0, 215, 255)         # group box edge
+
+
+def test_video_output_writes_every_frame(tmp_path):
+    v = VideoOutput(tmp_path / "annotated.mp4", fps=5.0)
+    for i in range(6):
+        v.submit(record(i), image())
+    assert v.close()
+    cap = cv2.VideoCapture(str(tmp_path / "annotated.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 6
+    ok, frame = cap.read()
+    assert ok and frame.shape == (120, 160, 3)
+
+
+class Stuck(ThreadedOutput):
+    name = "stuck"
+
+    def __init__(self):
+        self.gate = __import__("threading").Event()
+        super().__init__(queue_size=3)
+
+    def _write(self, record, image):
+        self.gate.wait()
+
+
+def test_full_queue_drops_and_counts_instead_of_blocking():
+    s = Stuck()
+    t0 = time.perf_counter()
+    results = [s.submit(record(i)) for i in range(20)]
+    assert time.perf_counter() - t0 < 0.1
+    assert results.count(False) == s.dropped and s.dropped >= 16
+    assert not s.close(timeout=0.2)                     # a stuck sink: close gives up in time
+    s.gate.set()

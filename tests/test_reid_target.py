@@ -1,0 +1,228 @@
+"""Target state machine (transitions, exclusion list, selection errors, reset) and the
+TargetReID facade with its two worker threads on synthetic feature maps."""
+import time
+
+import numpy as np
+import pytest
+
+from edge_app.config import config_from_dict
+from edge_app.reid.settings import ReIDSettings, SelectionSettings, TargetSettings
+from edge_app.reid.target import (LOST, NONE, REIDENTIFIED, TRACKING, TargetSelectionError,
+                                  TargetStateMachine)
+from edge_app.types import Frame, Track
+
+IMG = (480, 640, 3)
+
+
+def track(i, x=100.0, det=0, xyz=None):
+    return Track(id=i, box=np.array([x, 100.0, x + 60.0, 340.0]), score=0.9, det_index=det,
+                 xyz=None if xyz is None else np.array(xyz))
+
+
+def test_transitions_and_exclusion_list():
+    sm = TargetStateMachine(ReIDSettings(target=TargetSettings(confirm_frames=2)))
+    a, b, c = track(1, 50, 0), track(2, 200, 1), track(3, 400, 2)
+    assert sm.step([a, b], IMG, False).sample is None and sm.state == NONE
+    sm.select(1, [a, b])
+    assert sm.state == TRACKING and sm.generation == 1
+    samples = [sm.step([a, b, c], IMG, False).sample for _ in range(4)]
+    assert samples == [(1, True), (2, False), (1, True), (3, False)]   # alternate, negatives round robin
+    assert sm.excluded == {2, 3}
+    plan = sm.step([b, c], IMG, model_ready=True)                       # target gone
+    assert sm.state == LOST and plan.candidates == [] and plan.sample is None  # both excluded
+    d = track(7, 300, 2)
+    plan = sm.step([b, c, d], IMG, model_ready=False)
+    assert plan.candidates == []                                         # model not ready: no re-ID
+    plan = sm.step([b, c, d], IMG, model_ready=True)
+    assert plan.candidates == [7]
+    sm.apply_scores(sm.generation, {7: 0.95, 2: 0.99}, [b, c, d])       # 2 is excluded
+    assert sm.state == LOST
+    sm.apply_scores(sm.generation, {7: 0.5}, [b, c, d])                 # streak broken
+    sm.apply_scores(sm.generation, {7: 0.9}, [b, c, d])
+    assert sm.state == LOST
+    sm.apply_scores(sm.generation - 1, {7: 0.9}, [b, c, d])             # stale generation ignored
+    assert sm.state == LOST
+    sm.apply_scores(sm.generation, {7: 0.91}, [b, c, d])
+    assert sm.state == REIDENTIFIED and sm.target_id == 7 and sm.score == pytest.approx(0.91)
+    assert sm.step([b, d], IMG, True).sample in [(7, True), (2, False)]
+
+
+def test_same_id_back_after_coasting_is_tracking_again():
+    sm = TargetStateMachine(ReIDSettings())
+    a = track(1)
+    sm.select(1, [a])
+    sm.step([a], IMG, False)
+    coasting = track(1, det=None)
+    sm.step([coasting], IMG, True)
+    assert sm.state == LOST
+    assert sm.step([a], IMG, True).sample == (1, False) or sm.state == TRACKING
+    assert sm.state == TRACKING
+
+
+def test_unknown_id_is_a_clear_error_and_changes_nothing():
+    sm = TargetStateMachine(ReIDSettings())
+    a, b = track(1), track(2, 200, 1)
+    sm.select(1, [a, b])
+    sm.step([a, b], IMG, False)
+    sm.step([a, b], IMG, False)
+    with pytest.raises(TargetSelectionError, match=r"target id 9 .*current ids: \[1, 2\]"):
+        sm.select(9, [a, b])
+    assert sm.target_id == 1 and sm.excluded == {2} and sm.generation == 1
+
+
+def test_changing_the_target_resets_everything():
+    sm = TargetStateMachine(ReIDSettings())
+    a, b = track(1), track(2, 200, 1)
+    sm.select(1, [a, b])
+    for _ in range(3):
+        sm.step([a, b], IMG, False)
+    sm.select(2, [a, b])
+    assert sm.generation == 2 and sm.excluded == set() and sm.state == TRACKING
+    assert sm.step([a, b], IMG, False).sample == (2, True)
+    sm.select(None, [a, b])
+    assert sm.state == NONE and sm.target_id is None and sm.step([a, b], IMG, False).sample is None
+
+
+def test_nearest_centre_selection_within_radius():
+    s = ReIDSettings(selection=SelectionSettings(mode="nearest_center", radius_m=3.0))
+    sm = TargetStateMachine(s)
+    far_centre = track(1, 290, 0, xyz=[0.0, 0.0, 6.0])   # at the centre but 6 m away
+    near_side = track(2, 20, 1, xyz=[-1.0, 0.0, 2.0])
+    near_mid = track(3, 200, 2, xyz=[0.3, 0.0, 2.5])
+    sm.step([far_centre, near_side, near_mid], IMG, False)
+    assert sm.target_id == 3 and sm.state == TRACKING
+    s2 = ReIDSettings(selection=SelectionSettings(mode="id", track_id=5))
+    sm2 = TargetStateMachine(s2)
+    sm2.step([track(1)], IMG, False)
+    assert sm2.state == NONE
+    sm2.step([track(1), track(5, 300, 1)], IMG, False)
+    assert sm2.target_id == 5
+
+
+# ---------------------------------------------------------------- the facade + workers
+
+def facade_cfg(**reid):
+    base = {"target": {"min_train_steps": 30, "min_positives": 2, "confirm_frames": 2},
+            "workers": {"max_train_hz": 2000.0, "train_steps_per_sample": 10},
+            "model": {"d_model": 32}}
+    base.update(reid)
+    return config_from_dict({"reid": base})
+
+
+C, GH, GW = 32, 8, 4
+
+
+def appearance(rng, base):
+    return (base + rng.normal(0, 0.05, base.shape)).astype(np.float32)
+
+
+def run_frames(reid, rng, frames, tracks_of, maps_of, t0=0):
+    state = None
+    for k in range(frames):
+        tr = tracks_of(k)
+        fm = maps_of(k, tr)
+        state = reid.update(Frame(t0 + k, (t0 + k) * 0.2, np.zeros(IMG, np.uint8)), tr, fm)
+        time.sleep(0.01)
+    return state
+
+
+def test_facade_reidentifies_the_target_and_never_an_excluded_person():
+    from edge_app.runtime.reid_workers import TargetReID
+
+    rng = np.random.default_rng(0)
+    look = {name: rng.normal(0, 1, (C, GH, GW)) for name in ("target", "other", "new")}
+    reid = TargetReID(facade_cfg(), embedder=None, models_dir=None)
+    try:
+        a, b = track(1, 50, 0), track(2, 300, 1)
+        maps = lambda k, tr: np.stack([appearance(rng, look["target"]), appearance(rng, look["other"])])
+        run_frames(reid, rng, 1, lambda k: [a, b], maps)
+        with pytest.raises(TargetSelectionError):
+            reid.select(42)
+        reid.select(1)
+        st = run_frames(reid, rng, 30, lambda k: [a, b], maps)
+        assert st.state == TRACKING and st.id == 1
+        deadline = time.monotonic() + 10
+        while not reid.model_ready() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert reid.model_ready()
+        # target leaves; person 2 (excluded, looks like "other") stays; then two new ids:
+        # 5 looks like a stranger, 6 looks like the target
+        c, d = track(5, 200, 1), track(6, 400, 2)
+        maps2 = lambda k, tr: np.stack([appearance(rng, look["other"]), appearance(rng, look["new"]),
+                                        appearance(rng, look["target"])])
+        states = []
+        for k in range(60):
+            st = run_frames(reid, rng, 1, lambda _: [b, c, d], maps2, t0=100 + k)
+            states.append((st.state, st.id))
+            if st.state == REIDENTIFIED:
+                break
+        assert ("lost", None) in states
+        assert st.state == REIDENTIFIED and st.id == 6 and st.score > 0.8, states[-5:]
+        s = reid.stats()
+        assert s["excluded"] == [2, 5] and s["reidentifications"] == 1  # 5 seen beside the new target
+        assert s["train_ms"]["n"] > 0 and s["reid_ms"]["n"] > 0 and not s["degraded"]
+    finally:
+        reid.close()
+    assert not reid.trainer_worker.alive and not reid.scorer_worker.alive
+
+
+def test_nonfinite_feature_maps_are_dropped_and_counted():
+    from edge_app.runtime.reid_workers import TargetReID
+
+    reid = TargetReID(facade_cfg(), embedder=None, models_dir=None)
+    try:
+        a = track(1)
+        bad = np.full((1, C, GH, GW), np.nan, np.float32)
+        reid.update(Frame(0, 0.0, np.zeros(IMG, np.uint8)), [a], bad)
+        reid.select(1)
+        for k in range(3):
+            reid.update(Frame(k + 1, 0.2 * (k + 1), np.zeros(IMG, np.uint8)), [a], bad)
+        deadline = time.monotonic() + 3
+        while reid.stats()["counters"].get("samples_dropped_nonfinite", 0) < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        s = reid.stats()
+        assert s["counters"]["samples_dropped_nonfinite"] >= 2 and s["train_status"]["positives"] == 0
+        assert not reid.model_ready()
+    finally:
+        reid.close()
+
+
+def test_dead_worker_is_restarted_and_reported_degraded(monkeypatch):
+    from edge_app.runtime import reid_workers as rw
+
+    cfg = facade_cfg(workers={"restart_backoff_s": 0.05})
+    reid = rw.TargetReID(cfg, embedder=None, models_dir=None)
+    try:
+        calls = {"n": 0}
+        original = reid._parts
+
+        def boom(job):
+            calls["n"] += 1
+            if calls["n"] == 1:
+                raise RuntimeError("injected failure")
+            return original(job)
+
+        reid._parts = boom
+        rng = np.random.default_rng(0)
+        a = track(1)
+        fm = lambda: rng.normal(0, 1, (1, C, GH, GW)).astype(np.float32)
+        reid.update(Frame(0, 0.0, np.zeros(IMG, np.uint8)), [a], fm())
+        reid.select(1)
+        reid.update(Frame(1, 0.2, np.zeros(IMG, np.uint8)), [a], fm())
+        deadline = time.monotonic() + 3
+        while reid.trainer_worker.alive and time.monotonic() < deadline:
+            time.sleep(0.01)
+        s = reid.stats()
+        assert s["degraded"] and "injected failure" in s["workers"]["reid-train"]["last_error"]
+        st = reid.update(Frame(2, 0.4, np.zeros(IMG, np.uint8)), [a], fm())
+        assert st.id == 1 and st.state == TRACKING       # the target is kept meanwhile
+        deadline = time.monotonic() + 3
+        k = 3
+        while not reid.trainer_worker.alive and time.monotonic() < deadline:
+            reid.update(Frame(k, 0.2 * k, np.zeros(IMG, np.uint8)), [a], fm())
+            k += 1
+            time.sleep(0.02)
+        s = reid.stats()
+        assert not s["degraded"] and s["workers"]["reid-train"]["restarts"] == 1
+    finally:
+        reid.close()
