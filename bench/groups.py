@@ -14,6 +14,7 @@ Run: .venv/bin/python bench/groups.py [--data ../shared/data/groups] [--quick]
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import platform
@@ -44,12 +45,12 @@ KEEP = ("f1_23", "f1_1", "precision_23", "recall_23", "precision_1", "recall_1",
         "true_groups", "detected_groups", "frames", "crowded_share", "person_tracks")
 
 
-def _pick(f: dict) -> dict:
+def _pick(f: dict, box_pr: bool = True) -> dict:
     out = {k: f[k] for k in KEEP if k in f}
     if "mot" in f:
         out["mot"] = f["mot"]
-    if "box_pr" in f:
-        out["box_pr"] = f["box_pr"]
+    if box_pr and "box_pr" in f:
+        out["box_pr"] = {t: {k: round(v, 4) for k, v in pr.items()} for t, pr in f["box_pr"].items()}
     return out
 
 
@@ -87,6 +88,7 @@ def time_pipeline(config: Config, frames: int, repeats: int = 3) -> dict:
         per_frame = synthetic_tracks(n, frames + 5, config)
         runs = []
         for _ in range(repeats):
+            gc.collect()
             pipe = GroupPipeline(config.groups)
             times = []
             for k, tracks in enumerate(per_frame):
@@ -116,6 +118,9 @@ def main() -> int:
                            "cores": os.cpu_count()},
                "notes": "virtual camera: edge_app.eval.sim defaults (640x360, f=460 px, 1.2 m high, level); "
                         "person tracks carry the true ids unless 'person_tracks' says otherwise"}
+    # Timing first, in a fresh process (after the accuracy runs the heap is large and the
+    # garbage collector's full passes show up as 5 ms spikes); gc.collect() before each repeat.
+    results["timing_ms"] = time_pipeline(config, frames=200)
     t_start = time.time()
     for scene in SCENES:
         d = os.path.join(args.data, scene)
@@ -124,17 +129,16 @@ def main() -> int:
             rows[f"{method}/{camera}"] = dict(_pick(eval_groups(d, method, camera, config, max_frames=max_frames)),
                                               label=label)
         results["scenes"][scene] = rows
-        track_rows = {f"true ids/{cam}": _pick(eval_groups(d, "regroup", cam, config, max_frames=max_frames))
+        track_rows = {f"true ids/{cam}": _pick(eval_groups(d, "regroup", cam, config, max_frames=max_frames), False)
                       for cam in ("still", "moving")}
         try:
             for cam in ("still", "moving"):
                 track_rows[f"sort/{cam}"] = _pick(eval_groups(d, "regroup", cam, config, max_frames=max_frames,
-                                                              person_tracker="sort"))
+                                                              person_tracker="sort"), False)
         except ImportError as e:  # edge_app.tracking not importable yet
             results["notes"] += f"; SORT rows skipped ({e})"
         results["tracking"][scene] = track_rows
     results["accuracy_seconds"] = time.time() - t_start
-    results["timing_ms"] = time_pipeline(config, frames=200)
 
     goals = {
         "metric_world_beats_tdante_every_scene": all(

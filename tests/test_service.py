@@ -116,7 +116,8 @@ def test_watchdog_is_rate_limited(notify_path):
 def test_watchdog_pings_stop_when_frames_stop(notify_path, monkeypatch):
     monkeypatch.setenv("WATCHDOG_USEC", "200000")   # WatchdogSec=0.2 -> ping every 0.1 s
     monkeypatch.delenv("WATCHDOG_PID", raising=False)
-    cfg = sort_config(runtime={"rate_hz": 10.0, "realtime": True, "status_every_s": 0.2})
+    cfg = sort_config(runtime={"rate_hz": 10.0, "realtime": True, "status_every_s": 0.2,
+                               "worker_join_timeout_s": 0.5})  # the stalled read never returns
     src = SyntheticSource(fps=20.0, live=True, stall_after=15)   # frames for ~0.75 s, then none
     pipe = Pipeline(cfg, make_stages(cfg), src, [], RunRequest("synthetic"),
                     notifier=SystemdNotifier(notify_path.address))

@@ -24,8 +24,12 @@ class ScenesSettings:
     heading_smoothing: float = param(0.3, "'following' camera: weight of the newest walking direction "
                                      "in the camera heading (exponential smoothing per frame)",
                                      min=0.01, max=1.0, source=OURS)
-    still_margin_m: float = param(1.0, "'still' camera stands this far outside the scene's extent",
-                                  min=0.0, source="eval.sim still_margin_m")
+    still_start_distance_m: float = param(2.5, "'still' camera: distance to the target at the first "
+                                          "frame (it is then the person nearest the image centre, "
+                                          "which is how the pipeline selects it)", min=0.5, source=OURS)
+    still_angle_deg: float = param(42.0, "'still' camera: angle between its view and the target's "
+                                   "walking direction (0 = the target walks straight away; ~42 keeps "
+                                   "it in view longest at 69 deg HFOV)", min=0.0, max=90.0, source=OURS)
     # --- time
     render_hz: float = param(5.0, "rendered frames per second (trajectories interpolated linearly "
                              "between the 0.4 s annotations)", min=0.5, max=50.0,
@@ -69,9 +73,8 @@ class ScenesSettings:
                                       "the camera; a flat plate would not)", choices=["vtest", "floor"],
                                       source="issue 7")
     floor_tile_m: float = param(0.6, "floor tile size", min=0.05, source=OURS)
-    wall_distance_m: float = param(12.0, "the background above the horizon is a wall this far in front "
-                                   "(its synthetic depth)", min=1.0, source=OURS)
-    max_depth_m: float = param(10.0, "synthetic depth beyond this reads as no reading (0)", min=0.5,
+    max_depth_m: float = param(10.0, "synthetic depth beyond this (and above the horizon) reads as no "
+                               "reading (0)", min=0.5,
                                source="RealSense D435 usable range ~10 m")
     jpeg_quality: int = param(90, "JPEG quality of the colour stream in scene.mcap", min=10, max=100,
                               source="edge_app.sources.recording default")
@@ -91,6 +94,9 @@ class ScenesSettings:
                                   min=0.0, source=OURS)
     bank_clearance: float = param(0.15, "a crop is dropped when another box, grown by this fraction of "
                                   "its size, overlaps it", min=0.0, source=OURS)
+    bank_image_max_overlap: float = param(0.4, "bus.jpg / zidane.jpg: share of a (grown) box another box "
+                                          "may cover (people there stand close; vtest crops allow none)",
+                                          min=0.0, max=1.0, source=OURS)
     bank_keypoint_conf: float = param(0.5, "keypoint confidence that counts as seen", min=0.0, max=1.0,
                                       source=OURS)
     bank_min_keypoints: int = param(11, "a crop needs at least this many seen keypoints", min=0, max=17,

@@ -190,8 +190,9 @@ def keypoints_plausible(kp: np.ndarray, s: ScenesSettings) -> bool:
     return len(known) >= 3 and all(a < b for a, b in zip(known, known[1:]))
 
 
-def clean_rows(det, image_shape, s: ScenesSettings, min_height: float) -> list[int]:
-    """Rows of ``det`` that make clean sprites (see the module doc)."""
+def clean_rows(det, image_shape, s: ScenesSettings, min_height: float, max_overlap: float = 0.0) -> list[int]:
+    """Rows of ``det`` that make clean sprites (see the module doc). Another box may cover at
+    most ``max_overlap`` of a box grown by ``bank_clearance`` (0: none may touch it)."""
     H, W = image_shape[:2]
     boxes = det.boxes.astype(np.float64)
     keep = []
@@ -205,9 +206,11 @@ def clean_rows(det, image_shape, s: ScenesSettings, min_height: float) -> list[i
         gx, gy = s.bank_clearance * bw, s.bank_clearance * bh
         grown = np.array([b[0] - gx, b[1] - gy, b[2] + gx, b[3] + gy])
         others = np.delete(boxes, i, axis=0)
-        if len(others) and np.any((others[:, 0] < grown[2]) & (others[:, 2] > grown[0])
-                                  & (others[:, 1] < grown[3]) & (others[:, 3] > grown[1])):
-            continue
+        if len(others):
+            ix = np.clip(np.minimum(others[:, 2], grown[2]) - np.maximum(others[:, 0], grown[0]), 0, None)
+            iy = np.clip(np.minimum(others[:, 3], grown[3]) - np.maximum(others[:, 1], grown[1]), 0, None)
+            if float((ix * iy).max()) > max_overlap * bw * bh:
+                continue
         if det.keypoints is None or not keypoints_plausible(det.keypoints[i], s):
             continue
         keep.append(i)
@@ -245,7 +248,7 @@ def image_sprites(images: list, detector, s: ScenesSettings, bank: SpriteBank) -
     """Each clean person of each (name, BGR) image becomes its own identity."""
     for name, bgr in images:
         det = detector.detect(bgr)
-        for k, i in enumerate(clean_rows(det, bgr.shape, s, s.bank_min_height_px)):
+        for k, i in enumerate(clean_rows(det, bgr.shape, s, s.bank_min_height_px, s.bank_image_max_overlap)):
             sp = cut_sprite(bgr, det.boxes[i], det.keypoints[i], s, f"{name}#{i}")
             if sp is not None:
                 bank.add(f"{Path(name).stem}-{k:02d}", CROWD, [sp])

@@ -250,6 +250,7 @@ class Pipeline:
                 "frames": self.timing.frames, "hz": round(self.timing.achieved_hz, 3),
                 "realtime": self.realtime, "deadline_misses": self.timing.deadline_misses,
                 "dropped_frames": self._dropped(), "persons": len(last.get("persons", [])),
+                "person_ids": [p["id"] for p in last.get("persons", []) if p.get("id") is not None],
                 "groups": len(last.get("groups", [])), "target": last.get("target"),
                 "providers": self.stages.providers(), "source": getattr(self.source, "name", ""),
                 "rss_mb": round(rss_mb(), 1)}
@@ -291,11 +292,13 @@ class Pipeline:
         result.timing_ms = dict(self.sw.last)
         record = result.to_json()
         record["timing_ms"]["output"] = round((time.perf_counter() - t0) * 1000.0, 3)
+        # realtime: never wait for an output; ordered (offline): wait a bounded time, lose nothing
+        wait = 0.0 if self.realtime else self.cfg.outputs.ordered_wait_s
         for o in self.outputs:
             if getattr(o, "wants_frame", False):
-                o.submit(record, frame)
+                o.submit(record, frame, wait)
             else:
-                o.submit(record, frame.bgr if getattr(o, "wants_image", False) else None)
+                o.submit(record, frame.bgr if getattr(o, "wants_image", False) else None, wait)
         self.last_result = record
         self.sw.record("output", (time.perf_counter() - t0) * 1000.0)
 
@@ -354,6 +357,7 @@ class Pipeline:
         now = time.monotonic()
         if self.rt.log_every_s and now - self._last_log >= self.rt.log_every_s:
             self._last_log = now
+            self.timing.dropped_frames = self._dropped()
             log.info("%s rss=%.0fMB", self.timing.status_line(self._workers()), rss_mb())
             if self.request.out_dir:
                 self._write_timing()
@@ -503,8 +507,9 @@ class Pipeline:
         timeout = self.rt.worker_join_timeout_s
         if self.control is not None:
             self.control.close(timeout)
-        if self.grabber is not None:
-            self.grabber.close(timeout)
+        if self.grabber is not None and not self.grabber.close(timeout):
+            log.warning("%s: a read is still blocked after %.1f s; closing the source anyway",
+                        getattr(self.source, "name", "source"), timeout)
         summary = self.summary()  # after the grabber stopped (exact drops), before the workers
         try:
             self.stages.close(timeout)
@@ -620,7 +625,11 @@ def format_profile(report: dict) -> str:
     lines += ["", f"achieved {report['hz']:.2f} Hz, deadline misses {report['deadline_misses']} "
               f"({100 * report['deadline_miss_rate']:.2f} %), dropped frames {report['dropped_frames']}, "
               f"RSS {report['rss_mb']:.0f} MB"]
+    lag = report.get("worker_queue_lag") or {}
     if report.get("train_steps_per_s") is not None:
-        lines.append(f"training {report['train_steps_per_s']} steps/s, worker queue lag "
-                     f"{report['worker_queue_lag']}")
+        rl = lag.get("reid_lag_ms_p95")
+        lines.append(f"training {float(report['train_steps_per_s']):.1f} steps/s; worker lag: re-ID p95 "
+                     f"{'-' if rl is None else f'{rl:.0f} ms'}, training samples pending "
+                     f"{lag.get('train_samples_pending')}, output frames pending "
+                     f"{lag.get('output_frames_pending')}")
     return "\n".join(lines)

@@ -50,6 +50,9 @@ class OutputSettings:
     dir: str = param("", "`serve` writes here; '' = $STATE_DIRECTORY (systemd) or ./out")
     queue_size: int = param(64, "frames each output may fall behind before it drops (counted)",
                             min=1, source="chosen here (~13 s at 5 Hz)")
+    ordered_wait_s: float = param(10.0, "realtime false (files in order): a full output queue makes "
+                                  "the loop wait up to this long before the frame is dropped for that "
+                                  "output; realtime never waits", min=0.0)
     mcap: bool = param(False, "write DIR/results.mcap (results; opens in Foxglove)")
     mcap_ros2: bool = param(False, "encode the MCAP as ROS 2 messages (CDR, profile ros2) so "
                             "`ros2 bag` reads it too; false = JSON channels with a JSON schema")

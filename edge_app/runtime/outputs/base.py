@@ -1,7 +1,8 @@
 """An output behind a bounded queue and its own thread.
 
-``submit`` never blocks: when the queue is full (a slow disk, a stuck consumer) the item
-is dropped and counted, so the main loop keeps its rate. ``close`` drains what is queued,
+``submit`` does not block by default: when the queue is full (a slow disk, a stuck
+consumer) the item is dropped and counted, so the main loop keeps its rate. Offline
+(files read in order) the pipeline lets it wait a bounded time instead, so no line is lost. ``close`` drains what is queued,
 then closes the sink, waiting at most ``timeout`` seconds.
 """
 from __future__ import annotations
@@ -35,12 +36,18 @@ class ThreadedOutput:
         self._thread = threading.Thread(target=self._run, name=f"out-{self.name}", daemon=True)
         self._thread.start()
 
-    def submit(self, record: dict, image=None) -> bool:
-        """Queue one frame's record (and its BGR image when the output wants one)."""
+    def submit(self, record: dict, image=None, wait_s: float = 0.0) -> bool:
+        """Queue one frame's record (and its BGR image when the output wants one).
+
+        ``wait_s`` > 0 waits that long for room (files read in order lose nothing to a
+        momentarily slow sink); 0 drops at once (live: the loop never waits)."""
         if self._closed:
             return False
         try:
-            self._queue.put_nowait((record, image))
+            if wait_s > 0:
+                self._queue.put((record, image), timeout=wait_s)
+            else:
+                self._queue.put_nowait((record, image))
             return True
         except queue.Full:
             self.dropped += 1

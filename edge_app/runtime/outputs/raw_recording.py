@@ -13,7 +13,7 @@ class RawFrameRecording(ThreadedOutput):
     wants_frame = True  # the pipeline passes the whole Frame, not just its BGR image
 
     def __init__(self, path: str, queue_size: int = 64):
-        from edge_app.sources.recorder import FrameRecorder
+        from edge_app.sources.recording import FrameRecorder
 
         self.path = path
         self._rec = FrameRecorder(path)

@@ -1,0 +1,249 @@
+"""Target re-ID benchmark -> bench/results/reid.{json,md}.
+
+1. Ablation like OCBP Fig. 8 on the ccf protocol: full method, no memory management
+   (FIFO), three values of delta_sim, no pseudo-negatives; at the default training budget
+   and at a short one (30 steps), over several seeds.
+2. Training step time (goal <= 10 ms).
+3. Re-ID scoring of 10 candidates including part features (goal <= 30 ms), numpy vs
+   onnxruntime on the exported graph.
+4. Main-loop p95 with both workers busy vs idle (goal: within 10 %), measured in one run,
+   blocks interleaved; the loop runs the real detector session when it was exported,
+   else the embedder.
+
+Usage: python bench/reid.py [--models models] [--quick]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from edge_app.config import config_from_dict, load_config  # noqa: E402
+from edge_app.eval.target import ccf_part_features, ccf_protocol, load_ccf  # noqa: E402
+from edge_app.inference.embedder import Embedder  # noqa: E402
+from edge_app.reid.ocbp import OnlineTrainer, OnnxScorer  # noqa: E402
+from edge_app.reid.parts import part_features  # noqa: E402
+
+CCF = ROOT.parent / "shared" / "data" / "reid" / "ccf"
+ABLATIONS = {
+    "full (delta_sim 0.75)": {},
+    "no memory management (FIFO)": {"memory": {"managed": False}},
+    "delta_sim 0.65": {"memory": {"delta_sim": 0.65}},
+    "delta_sim 0.85": {"memory": {"delta_sim": 0.85}},
+    "no pseudo-negatives": {"memory": {"pseudo_negatives": False}},
+}
+BUDGETS = {"default (300 steps)": {}, "short (30 steps, 1 per sample)":
+           {"ccf_train_steps": 30, "workers": {"train_steps_per_sample": 1}}}
+
+
+def pct(a, q):
+    return float(np.percentile(np.asarray(a, np.float64), q))
+
+
+def merge(a: dict, b: dict) -> dict:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def ablation(emb, cfg, seeds) -> list:
+    feats = ccf_part_features(load_ccf(CCF), emb, cfg.reid.parts)
+    rows = []
+    for budget, bover in BUDGETS.items():
+        for name, over in ABLATIONS.items():
+            runs = []
+            for seed in seeds[budget]:
+                c = config_from_dict({"reid": merge(merge(bover, over), {"model": {"seed": seed}})})
+                runs.append(ccf_protocol(feats, c.reid))
+            rows.append({"budget": budget, "variant": name, "seeds": len(runs),
+                         "accuracy_mean": float(np.mean([r["correct"] / r["total"] for r in runs])),
+                         "correct": [r["correct"] for r in runs], "total": runs[0]["total"],
+                         "min_positive_score": float(min(r["min_positive_score"] for r in runs)),
+                         "max_negative_score": float(max(r["max_negative_score"] for r in runs)),
+                         "positives_stored": runs[0]["memory"]["positives"],
+                         "negatives_stored": runs[0]["memory"]["negatives"]})
+            print(f"  {budget:<32}{name:<30}{rows[-1]['accuracy_mean']:.3f} {rows[-1]['correct']}", flush=True)
+    return rows
+
+
+def train_step_time(cfg, n) -> dict:
+    rng = np.random.default_rng(0)
+    tr = OnlineTrainer(1280, cfg.reid.model)
+    f = rng.normal(0, 1, (2, 6, 1280)).astype(np.float32)
+    f /= np.linalg.norm(f, axis=2, keepdims=True)
+    v = np.ones((2, 6), np.float32)
+    ms = []
+    for i in range(n + 10):
+        t0 = time.perf_counter()
+        tr.step(f[0], v[0], f[1], v[1])
+        if i >= 10:
+            ms.append((time.perf_counter() - t0) * 1000.0)
+    return {"n": n, "p50_ms": pct(ms, 50), "p95_ms": pct(ms, 95), "mean_ms": float(np.mean(ms)), "goal_ms": 10.0}
+
+
+def scoring_time(cfg, models, n) -> dict:
+    import onnxruntime as ort
+
+    from edge_app.inference.manifest import find_model
+
+    rng = np.random.default_rng(1)
+    tr = OnlineTrainer(1280, cfg.reid.model)
+    w = tr.snapshot()
+    maps = np.abs(rng.normal(0, 1, (10, 1280, 8, 4))).astype(np.float32)
+    boxes = np.array([[40 + 60 * i, 100, 90 + 60 * i, 400] for i in range(10)], np.float64)
+    kps = None
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = cfg.reid.workers.blas_threads
+    sess = ort.InferenceSession(str(find_model(models, "ocbp", "fp32").path), opts, providers=["CPUExecutionProvider"])
+    onnx = OnnxScorer(sess)
+    out = {}
+    for backend in ("numpy", "onnxruntime"):
+        parts_ms, total_ms = [], []
+        for i in range(n + 5):
+            t0 = time.perf_counter()
+            pf = [part_features(maps[k], boxes[k], kps, (480, 640, 3), cfg.reid.parts) for k in range(10)]
+            t1 = time.perf_counter()
+            feats, vis = np.stack([p[0] for p in pf]), np.stack([p[1] for p in pf])
+            probs = w.score(feats, vis) if backend == "numpy" else onnx.score(w, feats, vis)
+            t2 = time.perf_counter()
+            if i >= 5:
+                parts_ms.append((t1 - t0) * 1000.0)
+                total_ms.append((t2 - t0) * 1000.0)
+        out[backend] = {"n": n, "parts_p50_ms": pct(parts_ms, 50), "total_p50_ms": pct(total_ms, 50),
+                        "total_p95_ms": pct(total_ms, 95), "score_only_p50_ms": pct(np.subtract(total_ms, parts_ms), 50)}
+    assert np.allclose(w.score(feats, vis), onnx.score(w, feats, vis), atol=1e-5)
+    out["goal_ms"] = 30.0
+    out["faster"] = min(("numpy", "onnxruntime"), key=lambda b: out[b]["total_p50_ms"])
+    out["ratio_onnxruntime_over_numpy"] = out["onnxruntime"]["total_p50_ms"] / out["numpy"]["total_p50_ms"]
+    return out
+
+
+def main_loop_p95(cfg, models, emb, frames_per_block, blocks) -> dict:
+    """Frame compute time of an emulated 5 Hz main loop, TargetReID workers idle vs busy."""
+    import cv2
+
+    from edge_app.inference.manifest import load_manifest
+    from edge_app.inference.session import create_session
+    from edge_app.runtime.reid_workers import Job, PersonView, TargetReID
+    from edge_app.types import Frame, Track
+    from export.weights import wheel_member
+
+    bgr = cv2.imdecode(np.frombuffer(wheel_member("ultralytics==8.4.190", "ultralytics/assets/bus.jpg",
+                                                  cfg.export.cache_dir), np.uint8), cv2.IMREAD_COLOR)
+    have = {(m["name"], m["precision"]) for m in load_manifest(models)["models"]}
+    det = None
+    if ("yolo11n-pose", "fp32") in have:
+        det, _, _ = create_session(models, "yolo11n-pose", cfg.inference)
+        size = cfg.detector.imgsz
+        blob = cv2.resize(bgr, (size, size))[:, :, ::-1].transpose(2, 0, 1)[None].astype(np.float32) / 255.0
+        feed = {det.get_inputs()[0].name: np.ascontiguousarray(blob)}
+    boxes = np.array([[50, 400, 245, 905], [220, 405, 345, 860], [665, 380, 810, 880], [0, 550, 70, 875]], np.float32)
+    rng = np.random.default_rng(0)
+
+    def frame_work():
+        if det is not None:
+            det.run(None, feed)
+        return emb.embed(bgr, boxes, want_maps=True)
+
+    rcfg = config_from_dict({"reid": {"target": {"min_train_steps": 10, "min_positives": 1}}})
+    results = {"idle": [], "busy": []}
+    for b in range(blocks):
+        for cond in ("idle", "busy"):
+            reid = TargetReID(rcfg, embedder=None, models_dir=None)
+            tracks = [Track(id=i + 1, box=boxes[i], score=0.9, det_index=i) for i in range(4)]
+            if cond == "busy":
+                reid.update(Frame(0, 0.0, bgr), tracks, frame_work()[1])
+                reid.select(1)
+            period = 1.0 / cfg.runtime.rate_hz
+            for k in range(frames_per_block):
+                t0 = time.perf_counter()
+                _, maps = frame_work()
+                reid.update(Frame(k + 1, (k + 1) * period, bgr), tracks, maps)
+                if cond == "busy":  # keep the scorer busy too: 10 candidates a frame
+                    views = tuple(PersonView(100 + j, boxes[j % 4].astype(np.float64), None,
+                                             maps[j % 4] + rng.normal(0, 0.01, maps[0].shape).astype(np.float32))
+                                  for j in range(10))
+                    reid.score_jobs.put(Job(reid.machine.generation, k, time.monotonic(), bgr.shape, views))
+                dt = time.perf_counter() - t0
+                results[cond].append(dt * 1000.0)
+                time.sleep(max(period - dt, 0.0))
+            st = reid.stats()
+            if cond == "busy":
+                results.setdefault("busy_stats", []).append({"train_steps": st["train_status"]["steps"],
+                                                             "reid_runs": st["reid_ms"]["n"],
+                                                             "train_steps_per_s": st["train_steps_per_s"]})
+            reid.close()
+    idle, busy = results["idle"], results["busy"]
+    return {"loop": "detector + embedder" if det is not None else "embedder only", "frames_each": len(idle),
+            "idle_p50_ms": pct(idle, 50), "idle_p95_ms": pct(idle, 95), "busy_p50_ms": pct(busy, 50),
+            "busy_p95_ms": pct(busy, 95), "p95_ratio_busy_over_idle": pct(busy, 95) / pct(idle, 95),
+            "goal_ratio": 1.10, "busy_worker_stats": results["busy_stats"]}
+
+
+def write_md(fig: dict, path: Path) -> None:
+    L = ["# Target re-ID (OCBP) benchmark", "",
+         f"Machine: {fig['machine']}. One run of `python bench/reid.py`; all figures from that run.", "",
+         "## Ablation on the ccf protocol (4 positives + 8 negatives, delta_ReID 0.8)", "",
+         "| budget | variant | seeds | accuracy | correct per seed | min pos score | max neg score | pos/neg stored |",
+         "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in fig["ablation"]:
+        L.append(f"| {r['budget']} | {r['variant']} | {r['seeds']} | {r['accuracy_mean']:.3f} | {r['correct']} | "
+                 f"{r['min_positive_score']:.4f} | {r['max_negative_score']:.4f} | "
+                 f"{r['positives_stored']}/{r['negatives_stored']} |")
+    t, s, m = fig["train_step"], fig["scoring_10"], fig["main_loop"]
+    L += ["", "## Speed (this CPU)", "",
+          f"- training step (batch of 2): p50 {t['p50_ms']:.2f} ms, p95 {t['p95_ms']:.2f} ms (goal <= 10 ms; "
+          "OCBP reports 273-692 ms on Jetson Orin GPUs)",
+          f"- re-ID of 10 candidates incl. part features: numpy p50 {s['numpy']['total_p50_ms']:.2f} ms "
+          f"(p95 {s['numpy']['total_p95_ms']:.2f}), onnxruntime p50 {s['onnxruntime']['total_p50_ms']:.2f} ms "
+          f"(p95 {s['onnxruntime']['total_p95_ms']:.2f}); part features alone {s['numpy']['parts_p50_ms']:.2f} ms; "
+          f"goal <= 30 ms (OCBP: 282-654 ms). Faster here: **{s['faster']}** "
+          f"(onnxruntime/numpy = {s['ratio_onnxruntime_over_numpy']:.2f}).",
+          f"- main loop ({m['loop']}, 5 Hz, {m['frames_each']} frames each, blocks interleaved): "
+          f"idle p95 {m['idle_p95_ms']:.1f} ms, both workers busy p95 {m['busy_p95_ms']:.1f} ms, "
+          f"ratio {m['p95_ratio_busy_over_idle']:.3f} (goal <= 1.10)", ""]
+    path.write_text("\n".join(L) + "\n")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--models", default=str(ROOT / "models"))
+    ap.add_argument("--quick", action="store_true", help="fewer seeds and frames")
+    args = ap.parse_args(argv)
+    cfg = load_config()
+    models = Path(args.models)
+    from export.reid_cnn import ensure_reid_models
+
+    ensure_reid_models(cfg, models)
+    emb = Embedder(models, cfg.embedder, cfg.inference)
+    seeds = {"default (300 steps)": [0] if args.quick else [0, 1, 2],
+             "short (30 steps, 1 per sample)": [0, 1] if args.quick else [0, 1, 2, 3, 4]}
+    fig = {"machine": f"{platform.processor() or platform.machine()}, {__import__('os').cpu_count()} cores"}
+    print("ablation (ccf):", flush=True)
+    fig["ablation"] = ablation(emb, cfg, seeds)
+    fig["train_step"] = train_step_time(cfg, 100 if args.quick else 300)
+    print("train step", fig["train_step"], flush=True)
+    fig["scoring_10"] = scoring_time(cfg, models, 30 if args.quick else 100)
+    print("scoring", fig["scoring_10"], flush=True)
+    fig["main_loop"] = main_loop_p95(cfg, models, emb, 15 if args.quick else 25, 2)
+    print("main loop", fig["main_loop"], flush=True)
+    fig["runtime_scorer"] = cfg.reid.workers.scorer
+    out = ROOT / "bench" / "results"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "reid.json").write_text(json.dumps(fig, indent=2) + "\n")
+    write_md(fig, out / "reid.md")
+    print((out / "reid.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,804 @@
+"""Benchmark scenes: real people composited along real ETH/UCY trajectories, seen by a robot camera.
+
+``make_scene`` picks a target person and a time window in a scene of ``groups/``, places
+the virtual camera of ``edge_app.eval.sim`` (still, or following the target at 1.4 m),
+dresses everyone in a sprite of the bank (``edge_app.eval.sprites``: the target wears the
+ccf positives, the nearest people and the walkers that cross between camera and target wear
+the ccf look-alikes, a group may share one style), and paints each frame far to near onto
+a background (vtest.avi's empty plate or a floor cast from the camera pose), with synthetic
+depth from the same geometry. It writes, in OUT:
+
+- ``scene.mcap``: colour (JPEG) + depth (16-bit PNG, mm) + intrinsics per frame (FrameRecorder);
+- ``gt/persons.txt``: MOT15 rows ``frame,id,x,y,w,h,1,-1,-1,-1`` (1-based frames; people
+  whose foreground is at least ``min_visible`` unoccluded and in the image; the box is the
+  sprite's extent, clipped to the image);
+- ``gt/groups.json``: per frame the true groups (>= 2 members) among those people;
+- ``gt/target.txt``: ``frame,x,y,w,h`` when the target is in persons.txt, else ``frame,``;
+- ``scene.json``: source, window, camera, seed, sprite of each person, crossings, intrinsics.
+Seeded and deterministic: the same inputs and seed give the same bytes.
+
+``eval_scene`` runs the real pipeline on ``scene.mcap`` (the target is selected as the
+person nearest the image centre, which the scene guarantees at its first frames) and scores
+``frames.jsonl``: person MOTA / IDF1 / HOTA (motmetrics, TrackEval), group F1 (T = 2/3, 1)
+and group MOTA, the same group F1 with REGROUP on the exact boxes, and the target success
+rate (centre within ``eval.target_success_px``), losses, recoveries and re-ID delays.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+import cv2
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+import edge_app.config  # noqa: F401  (loads every settings module first: avoids an import cycle)
+from edge_app.eval.scenes_settings import ScenesSettings
+from edge_app.eval.sim import CameraPose, Scene, load_scene, project
+from edge_app.eval.sprites import CROWD, LOOK_ALIKE, TARGET, Sprite, SpriteBank
+from edge_app.types import Frame, Intrinsics
+
+CROSSER_ID_BASE = 100_000   # ids of the walkers added to cross between camera and target
+CAMERAS = ("still", "following")
+SCENE_FILE, RECORDING, VIDEO = "scene.json", "scene.mcap", "video.mp4"
+GT_PERSONS, GT_GROUPS, GT_TARGET = "gt/persons.txt", "gt/groups.json", "gt/target.txt"
+MIN_HEADING_M = 0.2        # a displacement shorter than this gives no walking direction
+HEADING_WINDOW_S = 1.0     # walking direction = displacement over this long
+SELECTION_FRAMES = 3       # the target must be nearest the image centre in this many first frames
+MAX_TARGET_TRIES = 40      # target candidates tried before giving up
+IOU_MATCH = 0.5            # a track matches a true person at this IoU (MOT Challenge)
+
+
+def scenes_settings(cfg) -> ScenesSettings:
+    return getattr(cfg.eval, "scenes", None) or ScenesSettings()
+
+
+# --------------------------------------------------------------------------- trajectories
+
+@dataclass
+class Trajectory:
+    """A person's ground positions over time (linear between samples)."""
+
+    pid: int
+    t: np.ndarray    # [K] seconds, increasing
+    xy: np.ndarray   # [K, 2] metres
+
+    @property
+    def span(self) -> tuple[float, float]:
+        return float(self.t[0]), float(self.t[-1])
+
+    def present(self, t: float) -> bool:
+        return self.t[0] - 1e-9 <= t <= self.t[-1] + 1e-9
+
+    def at(self, t: float) -> np.ndarray:
+        return np.array([np.interp(t, self.t, self.xy[:, 0]), np.interp(t, self.t, self.xy[:, 1])])
+
+    def heading(self, t: float) -> Optional[np.ndarray]:
+        """Unit walking direction around ``t`` (None when standing)."""
+        lo, hi = max(t - HEADING_WINDOW_S / 2, self.t[0]), min(t + HEADING_WINDOW_S / 2, self.t[-1])
+        d = self.at(hi) - self.at(lo)
+        n = float(np.hypot(*d))
+        return d / n if n >= MIN_HEADING_M * (hi - lo) / HEADING_WINDOW_S and n > 1e-6 else None
+
+
+def trajectories(scene: Scene, interval_s: float) -> dict[int, Trajectory]:
+    """Every pedestrian's trajectory, time 0 at the scene's first annotated frame."""
+    t_all = (scene.frames - int(scene.frame_numbers[0])) / scene.step * interval_s
+    out = {}
+    for pid in np.unique(scene.ids):
+        rows = np.flatnonzero(scene.ids == pid)
+        rows = rows[np.argsort(t_all[rows], kind="stable")]
+        out[int(pid)] = Trajectory(int(pid), t_all[rows], scene.positions[rows])
+    return out
+
+
+# --------------------------------------------------------------------------- camera
+
+def _pose(pos, heading, s: ScenesSettings) -> CameraPose:
+    return CameraPose(float(pos[0]), float(pos[1]), s.camera_height_m,
+                      math.atan2(float(heading[1]), float(heading[0])), math.radians(s.pitch_deg))
+
+
+def _rotate(v: np.ndarray, deg: float) -> np.ndarray:
+    c, sn = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+    return np.array([c * v[0] - sn * v[1], sn * v[0] + c * v[1]])
+
+
+def still_pose(target: Trajectory, t0: float, side: int, fallback_heading: np.ndarray,
+               s: ScenesSettings) -> CameraPose:
+    """Standing ``still_start_distance_m`` from the target at ``t0``, looking at it, at
+    ``still_angle_deg`` to its walking direction (``side`` = +1 / -1)."""
+    h = target.heading(t0 + HEADING_WINDOW_S / 2)
+    h = fallback_heading if h is None else h
+    view = _rotate(h, side * s.still_angle_deg)
+    return _pose(target.at(t0) - s.still_start_distance_m * view, view, s)
+
+
+def following_poses(target: Trajectory, times: np.ndarray, fallback_heading: np.ndarray,
+                    s: ScenesSettings) -> list[CameraPose]:
+    """``follow_distance_m`` behind the target, looking along its (smoothed) walking direction."""
+    poses = []
+    heading = target.heading(float(times[0]) + HEADING_WINDOW_S / 2)
+    heading = fallback_heading if heading is None else heading
+    for t in times:
+        h = target.heading(float(t))
+        if h is not None:
+            mixed = (1.0 - s.heading_smoothing) * heading + s.heading_smoothing * h
+            if np.hypot(*mixed) > 1e-6:
+                heading = mixed / np.hypot(*mixed)
+        poses.append(_pose(target.at(float(t)) - s.follow_distance_m * heading, heading, s))
+    return poses
+
+
+def intrinsics_of(s: ScenesSettings) -> Intrinsics:
+    return Intrinsics(s.focal_px, s.focal_px, s.image_width / 2.0, s.image_height / 2.0,
+                      s.image_width, s.image_height)
+
+
+# --------------------------------------------------------------------------- rendering
+
+@dataclass
+class Placed:
+    """A person's sprite placed in the image: integer rectangle (unclipped) and depth."""
+
+    pid: int
+    rect: tuple          # x1, y1, x2, y2 (ints, x2/y2 exclusive)
+    depth: float         # camera z of the body centre (m)
+    sprite: Sprite
+
+
+def place_person(pid: int, ground_xy, pose: CameraPose, sprite: Sprite, s: ScenesSettings) -> Optional[Placed]:
+    """Where a ``person_height_m`` person at ``ground_xy`` appears: the sprite's foreground is
+    scaled to the projected height and stands on the projected foot point."""
+    g = np.asarray(ground_xy, np.float64)
+    pts = np.array([[g[0], g[1], 0.0], [g[0], g[1], s.person_height_m], [g[0], g[1], s.person_height_m / 2]])
+    cam = pose.world_to_camera(pts)
+    if np.any(cam[:2, 2] <= s.near_clip_m):
+        return None
+    uv = project(cam[:2], s.focal_px, s.image_width / 2.0, s.image_height / 2.0)
+    (u_foot, v_foot), (_, v_head) = uv
+    height = v_foot - v_head
+    sh, sw = sprite.mask.shape
+    width = height * sw / sh
+    x1, y1 = int(round(u_foot - width / 2)), int(round(v_head))
+    w, h = max(1, int(round(width))), max(1, int(round(height)))
+    if x1 >= s.image_width or x1 + w <= 0 or y1 >= s.image_height or y1 + h <= 0:
+        return None
+    return Placed(pid, (x1, y1, x1 + w, y1 + h), float(cam[2, 2]), sprite)
+
+
+def _sprite_in_image(p: Placed, W: int, H: int):
+    """(bgr, alpha in [0, 1], image slice, full mask area) of the clipped, scaled sprite."""
+    x1, y1, x2, y2 = p.rect
+    w, h = x2 - x1, y2 - y1
+    sh, sw = p.sprite.mask.shape
+    cx1, cy1, cx2, cy2 = max(x1, 0), max(y1, 0), min(x2, W), min(y2, H)
+    if w * h <= 4 * W * H:
+        interp = cv2.INTER_AREA if h < sh else cv2.INTER_LINEAR
+        bgr = cv2.resize(p.sprite.bgr, (w, h), interpolation=interp)
+        alpha = cv2.resize(p.sprite.mask, (w, h), interpolation=interp)
+        full_area = float(np.count_nonzero(alpha >= 128))
+        sl = (slice(cy1 - y1, cy2 - y1), slice(cx1 - x1, cx2 - x1))
+        bgr, alpha = bgr[sl], alpha[sl]
+    else:  # a person right in front of the lens: scale only the part inside the image
+        m = np.array([[w / sw, 0.0, x1 - cx1], [0.0, h / sh, y1 - cy1]])
+        size = (cx2 - cx1, cy2 - cy1)
+        bgr = cv2.warpAffine(p.sprite.bgr, m, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        alpha = cv2.warpAffine(p.sprite.mask, m, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        full_area = float(np.count_nonzero(p.sprite.mask >= 128)) * (w / sw) * (h / sh)
+    return bgr, alpha.astype(np.float32) / 255.0, (slice(cy1, cy2), slice(cx1, cx2)), full_area
+
+
+@dataclass
+class Rendered:
+    bgr: np.ndarray
+    depth: np.ndarray          # float32 metres, NaN = no reading
+    labels: np.ndarray         # int32 index into ``placed`` of the visible person, -1 background
+    placed: list               # list[Placed], in the order given
+    visible: np.ndarray        # [N] share of each person's foreground that is seen
+    in_image: np.ndarray       # [N] share of each person's foreground inside the image
+    boxes: np.ndarray          # [N, 4] sprite extents clipped to the image (x1 y1 x2 y2)
+
+
+def render(background: np.ndarray, bg_depth: np.ndarray, placed: list, s: ScenesSettings) -> Rendered:
+    """Paint ``placed`` far to near (painter's algorithm) onto copies of the background."""
+    H, W = background.shape[:2]
+    img = background.astype(np.float32).copy()
+    depth = bg_depth.astype(np.float32).copy()
+    labels = np.full((H, W), -1, np.int32)
+    full = np.zeros(len(placed))
+    inside = np.zeros(len(placed))
+    for i in sorted(range(len(placed)), key=lambda k: (-placed[k].depth, placed[k].pid)):
+        bgr, a, sl, full_area = _sprite_in_image(placed[i], W, H)
+        full[i] = full_area
+        inside[i] = float(np.count_nonzero(a >= 0.5))
+        img[sl] = img[sl] * (1.0 - a[..., None]) + bgr.astype(np.float32) * a[..., None]
+        solid = a >= 0.5
+        labels[sl][solid] = i
+        depth[sl][solid] = placed[i].depth
+    counts = np.bincount(labels.ravel() + 1, minlength=len(placed) + 1)[1:]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        visible = np.where(full > 0, counts / np.maximum(full, 1e-9), 0.0)
+        in_image = np.where(full > 0, inside / np.maximum(full, 1e-9), 0.0)
+    boxes = np.array([[max(p.rect[0], 0), max(p.rect[1], 0), min(p.rect[2], W), min(p.rect[3], H)]
+                      for p in placed], dtype=np.float64).reshape(-1, 4)
+    out = np.clip(np.round(img), 0, 255).astype(np.uint8)
+    return Rendered(out, depth, labels, placed, np.minimum(visible, 1.0), np.minimum(in_image, 1.0), boxes)
+
+
+def _camera_rays(s: ScenesSettings) -> np.ndarray:
+    """[H, W, 3] camera-frame rays with z = 1 through each pixel centre."""
+    u = (np.arange(s.image_width) + 0.5 - s.image_width / 2.0) / s.focal_px
+    v = (np.arange(s.image_height) + 0.5 - s.image_height / 2.0) / s.focal_px
+    uu, vv = np.meshgrid(u, v)
+    return np.stack([uu, vv, np.ones_like(uu)], axis=-1)
+
+
+def ground_depth(pose: CameraPose, s: ScenesSettings, rays: Optional[np.ndarray] = None):
+    """Per pixel: camera z of the ground point it sees (NaN above the horizon or beyond
+    ``max_depth_m``) and that point's world x, y."""
+    rays = _camera_rays(s) if rays is None else rays
+    d_world = rays @ pose.rotation()           # camera axes -> world directions
+    down = d_world[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(down < -1e-9, -pose.height / down, np.nan)
+    gx, gy = pose.x + t * d_world[..., 0], pose.y + t * d_world[..., 1]
+    depth = np.where(t <= s.max_depth_m, t, np.nan).astype(np.float32)
+    return depth, t, gx, gy
+
+
+def floor_background(pose: CameraPose, s: ScenesSettings, rays=None) -> tuple[np.ndarray, np.ndarray]:
+    """A tiled floor cast from the camera pose (it moves with the camera) under a plain wall."""
+    depth, t, gx, gy = ground_depth(pose, s, rays)
+    H, W = s.image_height, s.image_width
+    wall = np.linspace(200.0, 160.0, H)[:, None, None] * np.array([0.95, 1.0, 1.05])
+    img = np.broadcast_to(wall, (H, W, 3)).copy()
+    ok = np.isfinite(t)
+    ix = np.floor(np.where(ok, gx, 0.0) / s.floor_tile_m).astype(np.int64)
+    iy = np.floor(np.where(ok, gy, 0.0) / s.floor_tile_m).astype(np.int64)
+    tile_hash = ((ix * 73856093) ^ (iy * 19349663)) & 0xFF
+    shade = 110.0 + 40.0 * ((ix + iy) & 1) + 0.12 * tile_hash
+    fx, fy = np.mod(gx / s.floor_tile_m, 1.0), np.mod(gy / s.floor_tile_m, 1.0)
+    grout = (np.minimum(fx, 1 - fx) < 0.03) | (np.minimum(fy, 1 - fy) < 0.03)
+    shade = np.where(grout, 70.0, shade)
+    # Far tiles fade into the wall colour (no aliasing stripes near the horizon).
+    fade = np.clip((np.where(ok, t, np.inf) - 0.5 * s.max_depth_m) / (1.5 * s.max_depth_m), 0.0, 1.0)
+    floor = shade[..., None] * np.array([0.85, 0.95, 1.0])
+    img = np.where(ok[..., None], floor * (1 - fade[..., None]) + img * fade[..., None], img)
+    return np.clip(np.round(img), 0, 255).astype(np.uint8), depth
+
+
+def vtest_plate(cfg, s: ScenesSettings, folder: Path) -> np.ndarray:
+    """vtest.avi without its walkers: the per-pixel median of ``plate_frames`` frames (cached)."""
+    path = folder / f"vtest_plate_{s.image_width}x{s.image_height}.png"
+    if path.exists():
+        img = cv2.imread(str(path))
+        if img is not None:
+            return img
+    from export.data import vtest_path
+
+    cap = cv2.VideoCapture(str(vtest_path(cfg.export.cache_dir)))
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    want = set(np.linspace(0, max(n - 1, 0), s.plate_frames).round().astype(int).tolist())
+    frames, k = [], 0
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        if k in want:
+            frames.append(img)
+        k += 1
+    cap.release()
+    if not frames:
+        raise FileNotFoundError("vtest.avi: no frames read for the background plate")
+    plate = np.median(np.stack(frames), axis=0).astype(np.uint8)
+    plate = cv2.resize(plate, (s.image_width, s.image_height), interpolation=cv2.INTER_AREA)
+    folder.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), plate)
+    return plate
+
+
+# --------------------------------------------------------------------------- scene planning
+
+@dataclass
+class Plan:
+    target: int
+    t0: float
+    times: np.ndarray
+    poses: list
+    people: dict          # pid -> Trajectory (crossers included)
+    crossers: list        # [{"id", "t", "point"}]
+    side: int
+
+
+def _crossers(target: Trajectory, times, poses, s: ScenesSettings, rng) -> tuple[dict, list]:
+    """Walkers passing between camera and target at evenly spread times."""
+    t_first = times[0] + s.first_crossing_s
+    t_last = times[-1] - 2.0
+    if s.target_crossings == 0:
+        return {}, []
+    if t_last <= t_first:  # a short window: spread over its middle instead
+        t_first, t_last = times[0] + 0.3 * (times[-1] - times[0]), times[0] + 0.9 * (times[-1] - times[0])
+    at = np.linspace(t_first, t_last, s.target_crossings + 2)[1:-1] if s.target_crossings > 1 \
+        else np.array([(t_first + t_last) / 2])
+    out, info = {}, []
+    for k, tk in enumerate(at):
+        fi = int(np.argmin(np.abs(times - tk)))
+        tk = float(times[fi])
+        cam = np.array([poses[fi].x, poses[fi].y])
+        tgt = target.at(tk)
+        sight = tgt - cam
+        point = cam + s.crossing_depth_fraction * sight
+        perp = np.array([-sight[1], sight[0]]) / max(np.hypot(*sight), 1e-9)
+        perp = perp * (1 if (k + int(rng.integers(2))) % 2 == 0 else -1)
+        half = s.crossing_length_m / 2
+        dt = half / s.crossing_speed_mps
+        pid = CROSSER_ID_BASE + k
+        out[pid] = Trajectory(pid, np.array([tk - dt, tk + dt]), np.stack([point - half * perp, point + half * perp]))
+        info.append({"id": pid, "t": round(tk - times[0], 3), "point": [round(float(v), 3) for v in point]})
+    return out, info
+
+
+def _plan(scene: Scene, trajs: dict, camera: str, s: ScenesSettings, rng, sim_interval: float):
+    """Candidate plans (target, window, camera path), best first."""
+    dt = 1.0 / s.render_hz
+    window = s.window_frames * dt
+    spans = {pid: tr.span for pid, tr in trajs.items()}
+    cands = [pid for pid, (a, b) in spans.items() if b - a >= s.min_target_s]
+    if not cands:
+        raise ValueError(f"{scene.name}: nobody is annotated for {s.min_target_s} s (min_target_s)")
+    cover = np.array([min(spans[p][1] - spans[p][0], window) for p in cands])
+    order = np.lexsort((rng.random(len(cands)), -np.round(cover / max(cover.max(), 1e-9), 1)))
+    from edge_app.eval.sim import main_walking_axis
+
+    axis = main_walking_axis(scene)
+    for idx in order[:MAX_TARGET_TRIES]:
+        pid = cands[idx]
+        tr = trajs[pid]
+        t0 = spans[pid][0]
+        n = int(min(s.window_frames, math.floor((spans[pid][1] - t0) / dt) + 1))
+        times = t0 + dt * np.arange(n)
+        side = 1 if rng.random() < 0.5 else -1
+        if camera == "still":
+            poses = [still_pose(tr, t0, side, axis, s)] * n
+        else:
+            poses = following_poses(tr, times, axis, s)
+        people = {p: t for p, t in trajs.items() if t.span[1] >= times[0] and t.span[0] <= times[-1]}
+        extra, info = _crossers(tr, times, poses, s, rng)
+        people.update(extra)
+        yield Plan(pid, t0, times, poses, people, info, side)
+
+
+def _assign_sprites(plan: Plan, scene: Scene, bank: SpriteBank, s: ScenesSettings, rng) -> dict:
+    """pid -> sprite identity (see the module doc)."""
+    targets, looks, crowd = bank.of_kind(TARGET), bank.of_kind(LOOK_ALIKE), bank.of_kind(CROWD)
+    if not targets or not looks:
+        raise ValueError("sprite bank: needs the ccf target and look-alike identities")
+    crowd = crowd or looks
+    out = {plan.target: targets[0]}
+    for k, c in enumerate(plan.crossers):
+        out[c["id"]] = looks[k % len(looks)]
+    tgt = plan.people[plan.target]
+    near = []
+    for pid, tr in plan.people.items():
+        if pid in out:
+            continue
+        ts = [t for t in plan.times if tr.present(t) and tgt.present(t)]
+        if ts:
+            near.append((float(np.mean([np.hypot(*(tr.at(t) - tgt.at(t))) for t in ts])), pid))
+    for k, (_, pid) in enumerate(sorted(near)[: s.look_alike_distractors]):
+        out[pid] = looks[(k + len(plan.crossers)) % len(looks)]
+    pool = [crowd[i] for i in rng.permutation(len(crowd))]
+    nxt = 0
+    for g in scene.groups:
+        members = [p for p in g if p in plan.people and p not in out]
+        if len(members) >= 2 and rng.random() < s.group_shared_style:
+            for p in members:
+                out[p] = pool[nxt % len(pool)]
+            nxt += 1
+    for pid in sorted(plan.people):
+        if pid not in out:
+            out[pid] = pool[nxt % len(pool)]
+            nxt += 1
+    return out
+
+
+def _sprite_at(bank: SpriteBank, identity: str, pid: int, k: int, n_frames: int, s: ScenesSettings) -> Sprite:
+    crops = bank.identities[identity]
+    if bank.kinds[identity] == TARGET:  # the target's moments in order over the window
+        return crops[min(len(crops) - 1, k * len(crops) // max(n_frames, 1))]
+    return crops[(k // s.sprite_change_frames + pid) % len(crops)]
+
+
+def render_plan_frame(plan: Plan, k: int, sprites: dict, bank: SpriteBank, background, bg_depth,
+                      s: ScenesSettings) -> Rendered:
+    t = float(plan.times[k])
+    pose = plan.poses[k]
+    placed = []
+    for pid in sorted(plan.people):
+        tr = plan.people[pid]
+        if not tr.present(t):
+            continue
+        p = place_person(pid, tr.at(t), pose, _sprite_at(bank, sprites[pid], pid, k, len(plan.times), s), s)
+        if p is not None:
+            placed.append(p)
+    return render(background, bg_depth, placed, s)
+
+
+def ground_truth(r: Rendered, s: ScenesSettings) -> list[tuple[int, np.ndarray]]:
+    """(pid, box) of the people seen well enough (``min_visible``, ``min_box_height_px``)."""
+    out = []
+    for i, p in enumerate(r.placed):
+        b = r.boxes[i]
+        if r.visible[i] >= s.min_visible and (b[3] - b[1]) >= s.min_box_height_px:
+            out.append((p.pid, b))
+    return out
+
+
+def _nearest_centre(gt: list, s: ScenesSettings) -> Optional[int]:
+    if not gt:
+        return None
+    d = [np.hypot((b[0] + b[2]) / 2 - s.image_width / 2, (b[1] + b[3]) / 2 - s.image_height / 2) for _, b in gt]
+    return gt[int(np.argmin(d))][0]
+
+
+# --------------------------------------------------------------------------- make_scene
+
+def _rng(seed: int, scene: str, camera: str):
+    return np.random.default_rng([int(seed), zlib.crc32(scene.encode()), CAMERAS.index(camera)])
+
+
+def make_scene(from_dir: str, camera: str, seed: int, out: str, cfg, bank: Optional[SpriteBank] = None,
+               settings: Optional[ScenesSettings] = None) -> dict:
+    """Render one benchmark scene into ``out`` (see the module doc); returns scene.json's dict."""
+    from edge_app.sources.recording import FrameRecorder
+
+    if camera not in CAMERAS:
+        raise ValueError(f"camera: {camera!r} is not one of {list(CAMERAS)}")
+    s = settings or scenes_settings(cfg)
+    s.validate()
+    scene = load_scene(from_dir)
+    if bank is None:
+        from edge_app.eval.sprites import load_or_build_bank
+
+        bank = load_or_build_bank(cfg, s, _ccf_dir(from_dir))
+    rng = _rng(seed, scene.name, camera)
+    trajs = trajectories(scene, cfg.eval.sim.annotation_interval_s)
+    background_kind = s.background_still if camera == "still" else s.background_following
+    plate = None
+    if background_kind == "vtest":
+        from edge_app.eval.sprites import bank_folder
+
+        plate = vtest_plate(cfg, s, bank_folder(cfg, s))
+    rays = _camera_rays(s)
+
+    def backdrop(pose):
+        if plate is not None:
+            return plate, ground_depth(pose, s, rays)[0]
+        return floor_background(pose, s, rays)
+
+    plan = sprites = None
+    for cand in _plan(scene, trajs, camera, s, rng, cfg.eval.sim.annotation_interval_s):
+        spr = _assign_sprites(cand, scene, bank, s, rng)
+        ok = True
+        for k in range(min(SELECTION_FRAMES, len(cand.times))):
+            bg, bgd = backdrop(cand.poses[k])
+            if _nearest_centre(ground_truth(render_plan_frame(cand, k, spr, bank, bg, bgd, s), s), s) != cand.target:
+                ok = False
+                break
+        if ok:
+            plan, sprites = cand, spr
+            break
+    if plan is None:
+        raise ValueError(f"{scene.name}: no target found that is nearest the image centre in the first "
+                         f"{SELECTION_FRAMES} frames (tried {MAX_TARGET_TRIES})")
+
+    out_dir = Path(out)
+    (out_dir / "gt").mkdir(parents=True, exist_ok=True)
+    intr = intrinsics_of(s)
+    person_rows, group_frames, target_rows = [], [], []
+    occluded_prev, occlusions, hidden_frames = False, 0, 0
+    video = None
+    if s.write_video:
+        video = cv2.VideoWriter(str(out_dir / VIDEO), cv2.VideoWriter_fourcc(*"mp4v"), s.render_hz,
+                                (s.image_width, s.image_height))
+    with FrameRecorder(out_dir / RECORDING, jpeg_quality=s.jpeg_quality) as rec:
+        for k in range(len(plan.times)):
+            bg, bgd = backdrop(plan.poses[k])
+            r = render_plan_frame(plan, k, sprites, bank, bg, bgd, s)
+            gt = ground_truth(r, s)
+            f = k + 1
+            for pid, b in gt:
+                person_rows.append(f"{f},{pid},{b[0]:.2f},{b[1]:.2f},{b[2] - b[0]:.2f},{b[3] - b[1]:.2f},1,-1,-1,-1")
+            ids = [pid for pid, _ in gt]
+            group_frames.append({"frame": f, "groups": [{"id": gi, "members": m} for gi, m in scene.true_groups(ids)]})
+            tb = dict(gt).get(plan.target)
+            target_rows.append(f"{f}," if tb is None else
+                               f"{f},{tb[0]:.2f},{tb[1]:.2f},{tb[2] - tb[0]:.2f},{tb[3] - tb[1]:.2f}")
+            ti = next((i for i, p in enumerate(r.placed) if p.pid == plan.target), None)
+            occluded = ti is not None and r.in_image[ti] >= s.min_visible and r.visible[ti] < s.min_visible
+            occlusions += int(occluded and not occluded_prev)
+            occluded_prev = occluded
+            hidden_frames += int(tb is None)
+            rec.write(Frame(index=k, t=round(k / s.render_hz, 6), bgr=r.bgr, depth=r.depth, intrinsics=intr))
+            if video is not None:
+                video.write(r.bgr)
+    if video is not None:
+        video.release()
+    (out_dir / GT_PERSONS).write_text("\n".join(person_rows) + ("\n" if person_rows else ""))
+    (out_dir / GT_GROUPS).write_text(json.dumps({"frames": group_frames}, sort_keys=True))
+    (out_dir / GT_TARGET).write_text("\n".join(target_rows) + "\n")
+    tgt_dist = float(np.hypot(*(plan.people[plan.target].at(plan.times[0])
+                                - [plan.poses[0].x, plan.poses[0].y])))
+    info = {
+        "scene": scene.name, "camera": camera, "seed": int(seed), "background": background_kind,
+        "window": {"first_annotated_frame": int(scene.frame_numbers[0] + round(plan.t0 / cfg.eval.sim.annotation_interval_s) * scene.step),
+                   "t0_s": round(plan.t0, 3), "frames": len(plan.times), "render_hz": s.render_hz},
+        "target_id": plan.target, "crossers": plan.crossers, "target_occlusions": occlusions,
+        "target_hidden_frames": hidden_frames,
+        "sprites": {str(pid): sprites[pid] for pid in sorted(sprites)},
+        "bank_sources": bank.sources, "intrinsics": intr.to_dict(),
+        "camera_start": {"x": round(plan.poses[0].x, 3), "y": round(plan.poses[0].y, 3),
+                         "yaw_deg": round(math.degrees(plan.poses[0].yaw), 2), "side": plan.side},
+        "selection": {"mode": "nearest_center", "radius_m": round(tgt_dist + 1.5, 2)},
+        "settings": dataclasses.asdict(s),
+    }
+    (out_dir / SCENE_FILE).write_text(json.dumps(info, indent=1, sort_keys=True))
+    return info
+
+
+def _ccf_dir(from_dir: str) -> str:
+    """``reid/ccf`` of the data folder that holds ``groups/<scene>``."""
+    return os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(from_dir))), "reid", "ccf")
+
+
+# --------------------------------------------------------------------------- reading a scene
+
+def read_scene_json(scene_dir: str) -> dict:
+    path = os.path.join(scene_dir, SCENE_FILE)
+    try:
+        with open(path) as fh:
+            return json.load(fh)
+    except (OSError, ValueError) as e:
+        raise FileNotFoundError(f"{path}: not a made scene ({e})") from None
+
+
+def read_gt_groups(scene_dir: str) -> dict[int, list]:
+    """frame -> [(group id, member ids)]."""
+    path = os.path.join(scene_dir, GT_GROUPS)
+    with open(path) as fh:
+        data = json.load(fh)
+    try:
+        return {int(f["frame"]): [(int(g["id"]), [int(m) for m in g["members"]]) for g in f["groups"]]
+                for f in data["frames"]}
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{path}: bad groups file ({e})") from None
+
+
+def read_gt_target(scene_dir: str) -> dict[int, Optional[np.ndarray]]:
+    """frame -> target box x1 y1 x2 y2, or None when it is not visible."""
+    path = os.path.join(scene_dir, GT_TARGET)
+    out = {}
+    with open(path) as fh:
+        for no, line in enumerate(fh, 1):
+            parts = [p for p in line.strip().split(",")]
+            if not parts or parts == [""]:
+                continue
+            try:
+                f = int(parts[0])
+                vals = [float(p) for p in parts[1:] if p != ""]
+            except ValueError:
+                raise ValueError(f"{path}:{no}: bad row {line.strip()!r}") from None
+            if vals and len(vals) != 4:
+                raise ValueError(f"{path}:{no}: expected frame,x,y,w,h or frame, got {line.strip()!r}")
+            out[f] = None if not vals else np.array([vals[0], vals[1], vals[0] + vals[2], vals[1] + vals[3]])
+    return out
+
+
+def read_frames_jsonl(path: str) -> dict[int, dict]:
+    """frame index -> record of frames.jsonl (errors name the line)."""
+    out = {}
+    with open(path) as fh:
+        for no, line in enumerate(fh, 1):
+            if not line.strip():
+                continue
+            try:
+                rec = json.loads(line)
+                out[int(rec["frame"])] = rec
+            except (ValueError, KeyError) as e:
+                raise ValueError(f"{path}:{no}: not a frames.jsonl record ({e})") from None
+    return out
+
+
+# --------------------------------------------------------------------------- scoring
+
+def _match(gt_boxes: np.ndarray, hyp_boxes: np.ndarray) -> list[tuple[int, int]]:
+    from edge_app.eval.groups import box_iou
+
+    if len(gt_boxes) == 0 or len(hyp_boxes) == 0:
+        return []
+    iou = box_iou(gt_boxes, hyp_boxes)
+    rows, cols = linear_sum_assignment(-iou)
+    return [(int(r), int(c)) for r, c in zip(rows, cols) if iou[r, c] >= IOU_MATCH]
+
+
+def score_groups(gt_persons, gt_groups: dict, predicted: dict, n_frames: int) -> dict:
+    """Group F1 (T = 2/3, 1) and group CLEAR MOT of predicted groups, person ids mapped to
+    true ids by per-frame IoU matching. ``predicted``: frame -> (persons [(id, box)], groups
+    [(group id, member ids)])."""
+    from edge_app.eval.groups import FALSE_ID_BASE, GroupMOT, GroupScores
+
+    scores, mot = GroupScores(), GroupMOT()
+    for f in range(1, n_frames + 1):
+        rows = gt_persons.rows_of(f)
+        gt_ids = gt_persons.ids[rows].astype(int)
+        gt_boxes = np.c_[gt_persons.tlwh[rows, :2], gt_persons.tlwh[rows, :2] + gt_persons.tlwh[rows, 2:]]
+        persons, groups = predicted.get(f, ([], []))
+        hyp_ids = [p for p, _ in persons]
+        hyp_boxes = np.array([b for _, b in persons], dtype=np.float64).reshape(-1, 4)
+        to_true = {hyp_ids[c]: int(gt_ids[r]) for r, c in _match(gt_boxes, hyp_boxes)}
+        box_of = dict(persons)
+        mapped = [[to_true.get(m, FALSE_ID_BASE + m) for m in members] for _, members in groups]
+        true = [m for _, m in gt_groups.get(f, [])]
+        gbox = lambda ms, lookup: np.r_[np.min([lookup[m][:2] for m in ms], axis=0),  # noqa: E731
+                                        np.max([lookup[m][2:] for m in ms], axis=0)]
+        gt_lookup = dict(zip(gt_ids.tolist(), gt_boxes))
+        det_b = np.array([gbox(ms, box_of) for _, ms in groups if all(m in box_of for m in ms)]).reshape(-1, 4)
+        true_b = np.array([gbox(ms, gt_lookup) for ms in true]).reshape(-1, 4)
+        scores.add(mapped, true, det_b, true_b)
+        mot.add([gi for gi, _ in gt_groups.get(f, [])], true_b,
+                 [gi for gi, ms in groups if all(m in box_of for m in ms)], det_b)
+    return {**scores.figures(), "mot": mot.figures()}
+
+
+def exact_box_groups(gt_persons, n_frames: int, image_size, group_settings) -> dict:
+    """REGROUP (``groups`` config) run on the exact boxes with the true ids, per frame."""
+    from edge_app.groups import GroupPipeline
+    from edge_app.types import Track
+
+    gp = GroupPipeline(group_settings)
+    out = {}
+    for f in range(1, n_frames + 1):
+        rows = gt_persons.rows_of(f)
+        ids = gt_persons.ids[rows].astype(int)
+        boxes = np.c_[gt_persons.tlwh[rows, :2], gt_persons.tlwh[rows, :2] + gt_persons.tlwh[rows, 2:]]
+        tracks = [Track(id=int(i), box=b, score=1.0, det_index=k, hits=f, age=f)
+                  for k, (i, b) in enumerate(zip(ids, boxes))]
+        groups, _, _ = gp.update(tracks, image_size)
+        out[f] = (list(zip(ids.tolist(), boxes)), [(g.id, list(g.members)) for g in groups])
+    return out
+
+
+def score_target(gt_target: dict, predicted: dict, success_px: float, render_hz: float) -> dict:
+    """Success rate over the frames where the target is visible; losses, recoveries and the
+    delay from the target's reappearance to its next success. ``predicted``: frame -> box or None."""
+    frames = sorted(gt_target)
+    ok_seq, n_ann, n_ok = [], 0, 0
+    delays, pending, prev_visible = [], None, True
+    for f in frames:
+        gt = gt_target[f]
+        if gt is None:
+            prev_visible = False
+            continue
+        n_ann += 1
+        box = predicted.get(f)
+        ok = False
+        if box is not None:
+            c_gt = (gt[:2] + gt[2:]) / 2
+            c = (np.asarray(box[:2]) + np.asarray(box[2:])) / 2
+            ok = bool(np.hypot(*(c - c_gt)) <= success_px)
+        if not prev_visible and f != frames[0]:
+            pending = f   # the target reappears: time until it is found again
+        if pending is not None and ok:
+            delays.append((f - pending) / render_hz)
+            pending = None
+        prev_visible = True
+        n_ok += ok
+        ok_seq.append(ok)
+    losses = sum(1 for a, b in zip(ok_seq, ok_seq[1:]) if a and not b)
+    recoveries = sum(1 for a, b in zip(ok_seq, ok_seq[1:]) if not a and b)
+    return {"target_success_rate": n_ok / n_ann if n_ann else None, "target_frames": n_ann,
+            "target_successes": int(n_ok), "target_losses": losses, "target_recoveries": recoveries,
+            "reappearances_found": len(delays), "reappearances_missed": int(pending is not None),
+            "reid_delay_s_mean": float(np.mean(delays)) if delays else None,
+            "reid_delay_s_max": float(np.max(delays)) if delays else None}
+
+
+def eval_config(cfg, scene: dict, tracker: Optional[str]):
+    """``cfg`` for a scene run: the tracker, the target selected nearest the image centre,
+    every frame processed in order at the main loop rate, only frames.jsonl written."""
+    reid = dataclasses.replace(cfg.reid, selection=dataclasses.replace(
+        cfg.reid.selection, mode="nearest_center", radius_m=float(scene["selection"]["radius_m"]),
+        require_depth=False))
+    tracking = cfg.tracking if tracker is None else dataclasses.replace(cfg.tracking, tracker=tracker)
+    runtime = dataclasses.replace(cfg.runtime, realtime=False, pace_ordered=True,
+                                  rate_hz=float(scene["window"]["render_hz"]))
+    outputs = dataclasses.replace(cfg.outputs, jsonl=True, save_video=False, mcap=False, zmq=False)
+    return dataclasses.replace(cfg, reid=reid, tracking=tracking, runtime=runtime, outputs=outputs)
+
+
+def eval_scene(scene_dir: str, cfg, tracker: Optional[str] = None, out_dir: Optional[str] = None,
+               frames_jsonl: Optional[str] = None) -> dict:
+    """Run the pipeline on a made scene and score it (see the module doc). ``frames_jsonl``
+    scores an existing run instead of running the pipeline."""
+    from edge_app.tracking.mot_io import MotTable, read_mot
+    from edge_app.eval.mot import Sequence, score_sequences
+
+    scene = read_scene_json(scene_dir)
+    run_cfg = eval_config(cfg, scene, tracker)
+    name = run_cfg.tracking.tracker
+    if frames_jsonl is None:
+        # The whole pipeline, as `edge-app run` runs it (composing it is runtime's job).
+        from edge_app.runtime.pipeline import run_pipeline
+
+        out_dir = out_dir or os.path.join(scene_dir, f"run-{name}")
+        summary = run_pipeline(run_cfg, os.path.join(scene_dir, RECORDING), out_dir)
+        frames_jsonl = os.path.join(out_dir, "frames.jsonl")
+    else:
+        summary = None
+    records = read_frames_jsonl(frames_jsonl)
+    n = int(scene["window"]["frames"])
+    missing = [f for f in range(n) if f not in records]
+    gt = read_mot(os.path.join(scene_dir, GT_PERSONS))
+    rows, predicted, target_boxes = [], {}, {}
+    for idx, rec in sorted(records.items()):
+        f = idx + 1
+        persons = [(int(p["id"]), np.asarray(p["box"], np.float64)) for p in rec.get("persons", [])
+                   if p.get("id") is not None]
+        for pid, b in persons:
+            rows.append((f, pid, b[0], b[1], b[2] - b[0], b[3] - b[1], float(1.0)))
+        predicted[f] = (persons, [(int(g["id"]), [int(m) for m in g["members"]]) for g in rec.get("groups", [])])
+        tid = (rec.get("target") or {}).get("id")
+        target_boxes[f] = dict(persons).get(int(tid)) if tid is not None else None
+    arr = np.array(rows, dtype=np.float64).reshape(-1, 7)
+    result = MotTable(arr[:, 0].astype(int), arr[:, 1].astype(int), arr[:, 2:6], arr[:, 6])
+    mot = score_sequences([Sequence(scene["scene"], gt, result, n)])["OVERALL"]
+    gt_groups = read_gt_groups(scene_dir)
+    groups = score_groups(gt, gt_groups, predicted, n)
+    size = (int(scene["intrinsics"]["width"]), int(scene["intrinsics"]["height"]))
+    exact = score_groups(gt, gt_groups, exact_box_groups(gt, n, size, cfg.groups), n)
+    target = score_target(read_gt_target(scene_dir), target_boxes, cfg.eval.target_success_px,
+                          float(scene["window"]["render_hz"]))
+    figures = {
+        "scene": scene["scene"], "camera": scene["camera"], "seed": scene["seed"], "tracker": name,
+        "frames": n, "frames_missing": len(missing), "target_occlusions": scene["target_occlusions"],
+        "mota": mot["MOTA"], "idf1": mot["IDF1"], "hota": mot["HOTA"], "id_switches": mot["IDs"],
+        "group_f1_23": groups["f1_23"], "group_f1_1": groups["f1_1"],
+        "group_mota": groups["mot"]["MOTA"],
+        "group_f1_23_exact": exact["f1_23"], "group_f1_1_exact": exact["f1_1"],
+        **target,
+        "persons": mot, "groups": groups, "groups_exact_boxes": exact,
+    }
+    if summary is not None:
+        figures["hz"] = summary.get("hz", summary.get("achieved_hz"))
+    return figures
+
+
+TABLE_COLUMNS = (("scene", "scene", "{}"), ("camera", "camera", "{}"), ("tracker", "tracker", "{}"),
+                 ("MOTA", "mota", "{:.3f}"), ("IDF1", "idf1", "{:.3f}"), ("HOTA", "hota", "{:.3f}"),
+                 ("grpF1", "group_f1_23", "{:.3f}"), ("grpF1exact", "group_f1_23_exact", "{:.3f}"),
+                 ("grpMOTA", "group_mota", "{:.3f}"), ("target", "target_success_rate", "{:.3f}"),
+                 ("lost", "target_losses", "{}"), ("recov", "target_recoveries", "{}"),
+                 ("reid_s", "reid_delay_s_mean", "{:.1f}"))
+
+
+def _cell(fmt: str, v) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return fmt.format(v)
+
+
+def format_scene_table(figures) -> str:
+    """One row per scene run (``figures``: one eval_scene dict or a list of them)."""
+    rows = figures if isinstance(figures, list) else [figures]
+    head = [c[0] for c in TABLE_COLUMNS]
+    body = [[_cell(fmt, r.get(key)) for _, key, fmt in TABLE_COLUMNS] for r in rows]
+    widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
+    line = lambda cells: "  ".join(c.rjust(w) for c, w in zip(cells, widths))  # noqa: E731
+    return "\n".join([line(head)] + [line(b) for b in body])
