@@ -222,3 +222,22 @@ def test_run_pipeline_end_to_end_on_vtest(tmp_path):
     cap = cv2.VideoCapture(str(tmp_path / "annotated.mp4"))
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 6
     assert np.isfinite(json.loads((tmp_path / "timing.json").read_text())["stages"]["detect"]["p95"])
+
+
+class Slowish(ThreadedOutput):
+    name = "slowish"
+
+    def __init__(self):
+        self.frames = []
+        super().__init__(queue_size=2)
+
+    def _write(self, record, image):
+        time.sleep(0.03)
+        self.frames.append(record["frame"])
+
+
+def test_ordered_mode_waits_for_a_slow_output_instead_of_losing_lines():
+    cfg = sort_config()
+    out = Slowish()
+    _, s = _run(cfg, SyntheticSource(n=20), outputs=[out])
+    assert out.frames == list(range(20)) and s["outputs"]["slowish"]["dropped"] == 0

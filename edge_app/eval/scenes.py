@@ -53,6 +53,7 @@ HEADING_WINDOW_S = 1.0     # walking direction = displacement over this long
 SELECTION_FRAMES = 3       # the target must be nearest the image centre in this many first frames
 MAX_TARGET_TRIES = 40      # target candidates tried before giving up
 IOU_MATCH = 0.5            # a track matches a true person at this IoU (MOT Challenge)
+CROSSING_TAIL_S = 2.0      # frames kept after the target leaves the view; last crossing this early
 
 
 def scenes_settings(cfg) -> ScenesSettings:
@@ -256,21 +257,23 @@ def ground_depth(pose: CameraPose, s: ScenesSettings, rays: Optional[np.ndarray]
 def floor_background(pose: CameraPose, s: ScenesSettings, rays=None) -> tuple[np.ndarray, np.ndarray]:
     """A tiled floor cast from the camera pose (it moves with the camera) under a plain wall."""
     depth, t, gx, gy = ground_depth(pose, s, rays)
-    H, W = s.image_height, s.image_width
-    wall = np.linspace(200.0, 160.0, H)[:, None, None] * np.array([0.95, 1.0, 1.05])
-    img = np.broadcast_to(wall, (H, W, 3)).copy()
+    H = s.image_height
     ok = np.isfinite(t)
-    ix = np.floor(np.where(ok, gx, 0.0) / s.floor_tile_m).astype(np.int64)
-    iy = np.floor(np.where(ok, gy, 0.0) / s.floor_tile_m).astype(np.int64)
-    tile_hash = ((ix * 73856093) ^ (iy * 19349663)) & 0xFF
-    shade = 110.0 + 40.0 * ((ix + iy) & 1) + 0.12 * tile_hash
-    fx, fy = np.mod(gx / s.floor_tile_m, 1.0), np.mod(gy / s.floor_tile_m, 1.0)
+    tile_x = np.where(ok, gx, 0.0).astype(np.float32) / np.float32(s.floor_tile_m)
+    tile_y = np.where(ok, gy, 0.0).astype(np.float32) / np.float32(s.floor_tile_m)
+    ix, iy = np.floor(tile_x), np.floor(tile_y)
+    fx, fy = tile_x - ix, tile_y - iy
+    ix, iy = ix.astype(np.int32), iy.astype(np.int32)
+    # Two-tone tiles, each with its own small tint; grout lines between them.
+    shade = 110.0 + 40.0 * ((ix + iy) & 1) + 2.5 * ((ix * 7 + iy * 13) % 11)
     grout = (np.minimum(fx, 1 - fx) < 0.03) | (np.minimum(fy, 1 - fy) < 0.03)
-    shade = np.where(grout, 70.0, shade)
+    shade = np.where(grout, np.float32(70.0), shade).astype(np.float32)
+    wall = np.broadcast_to(np.linspace(200.0, 160.0, H, dtype=np.float32)[:, None], shade.shape)
     # Far tiles fade into the wall colour (no aliasing stripes near the horizon).
-    fade = np.clip((np.where(ok, t, np.inf) - 0.5 * s.max_depth_m) / (1.5 * s.max_depth_m), 0.0, 1.0)
-    floor = shade[..., None] * np.array([0.85, 0.95, 1.0])
-    img = np.where(ok[..., None], floor * (1 - fade[..., None]) + img * fade[..., None], img)
+    fade = np.clip((np.where(ok, t, np.inf).astype(np.float32) - 0.5 * s.max_depth_m) / (1.5 * s.max_depth_m),
+                   0.0, 1.0)
+    grey = np.where(ok, shade * (1 - fade) + wall * fade, wall)
+    img = cv2.merge([grey * np.float32(0.85), grey * np.float32(0.95), grey])
     return np.clip(np.round(img), 0, 255).astype(np.uint8), depth
 
 
@@ -317,14 +320,14 @@ class Plan:
     side: int
 
 
-def _crossers(target: Trajectory, times, poses, s: ScenesSettings, rng) -> tuple[dict, list]:
-    """Walkers passing between camera and target at evenly spread times."""
+def _crossers(target: Trajectory, times, poses, s: ScenesSettings, rng, t_end: float) -> tuple[dict, list]:
+    """Walkers passing between camera and target at times spread evenly before ``t_end``."""
     t_first = times[0] + s.first_crossing_s
-    t_last = times[-1] - 2.0
+    t_last = t_end - CROSSING_TAIL_S
     if s.target_crossings == 0:
         return {}, []
-    if t_last <= t_first:  # a short window: spread over its middle instead
-        t_first, t_last = times[0] + 0.3 * (times[-1] - times[0]), times[0] + 0.9 * (times[-1] - times[0])
+    if t_last <= t_first:  # a short stay in view: spread over its middle instead
+        t_first, t_last = times[0] + 0.3 * (t_end - times[0]), times[0] + 0.9 * (t_end - times[0])
     at = np.linspace(t_first, t_last, s.target_crossings + 2)[1:-1] if s.target_crossings > 1 \
         else np.array([(t_first + t_last) / 2])
     out, info = {}, []
@@ -370,9 +373,39 @@ def _plan(scene: Scene, trajs: dict, camera: str, s: ScenesSettings, rng, sim_in
         else:
             poses = following_poses(tr, times, axis, s)
         people = {p: t for p, t in trajs.items() if t.span[1] >= times[0] and t.span[0] <= times[-1]}
-        extra, info = _crossers(tr, times, poses, s, rng)
-        people.update(extra)
-        yield Plan(pid, t0, times, poses, people, info, side)
+        yield Plan(pid, t0, times, poses, people, [], side)
+
+
+def target_in_view(plan: Plan, s: ScenesSettings) -> np.ndarray:
+    """[n] whether the target, alone, would be in the ground truth (geometry only)."""
+    tr = plan.people[plan.target]
+    aspect = Sprite(np.zeros((100, 35, 3), np.uint8), np.full((100, 35), 255, np.uint8), "")
+    out = np.zeros(len(plan.times), bool)
+    for k, t in enumerate(plan.times):
+        p = place_person(plan.target, tr.at(float(t)), plan.poses[k], aspect, s) if tr.present(float(t)) else None
+        if p is None:
+            continue
+        x1, y1, x2, y2 = p.rect
+        inside = max(0, min(x2, s.image_width) - max(x1, 0)) * max(0, min(y2, s.image_height) - max(y1, 0))
+        out[k] = inside >= s.min_visible * (x2 - x1) * (y2 - y1) and min(y2, s.image_height) - max(y1, 0) >= s.min_box_height_px
+    return out
+
+
+def finish_plan(plan: Plan, s: ScenesSettings, rng) -> Optional[Plan]:
+    """Cut the window to the target's first stay in view (plus a tail) and add the crossing
+    walkers inside that stay; None when the stay is shorter than ``min_target_s``."""
+    view = target_in_view(plan, s)
+    if not view[0]:
+        return None
+    end = int(np.argmin(view)) if not view.all() else len(view)   # first frame out of view
+    if end / s.render_hz < s.min_target_s:
+        return None
+    keep = min(len(view), end + int(round(CROSSING_TAIL_S * s.render_hz)))
+    times, poses = plan.times[:keep], plan.poses[:keep]
+    people = {p: tr for p, tr in plan.people.items() if tr.span[1] >= times[0] and tr.span[0] <= times[-1]}
+    extra, info = _crossers(plan.people[plan.target], times, poses, s, rng, float(plan.times[end - 1]))
+    people.update(extra)
+    return Plan(plan.target, plan.t0, times, poses, people, info, plan.side)
 
 
 def _assign_sprites(plan: Plan, scene: Scene, bank: SpriteBank, s: ScenesSettings, rng) -> dict:
@@ -484,7 +517,12 @@ def make_scene(from_dir: str, camera: str, seed: int, out: str, cfg, bank: Optio
         return floor_background(pose, s, rays)
 
     plan = sprites = None
+    tried = 0
     for cand in _plan(scene, trajs, camera, s, rng, cfg.eval.sim.annotation_interval_s):
+        tried += 1
+        cand = finish_plan(cand, s, rng)
+        if cand is None:
+            continue
         spr = _assign_sprites(cand, scene, bank, s, rng)
         ok = True
         for k in range(min(SELECTION_FRAMES, len(cand.times))):
@@ -496,8 +534,9 @@ def make_scene(from_dir: str, camera: str, seed: int, out: str, cfg, bank: Optio
             plan, sprites = cand, spr
             break
     if plan is None:
-        raise ValueError(f"{scene.name}: no target found that is nearest the image centre in the first "
-                         f"{SELECTION_FRAMES} frames (tried {MAX_TARGET_TRIES})")
+        raise ValueError(f"{scene.name}: none of {tried} target candidates stays in view for "
+                         f"min_target_s = {s.min_target_s} s and is nearest the image centre in the "
+                         f"first {SELECTION_FRAMES} frames")
 
     out_dir = Path(out)
     (out_dir / "gt").mkdir(parents=True, exist_ok=True)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from typing import Optional
 
 import numpy as np
@@ -28,7 +27,9 @@ class StageStats:
         self._m2 = 0.0
         self.min = math.inf
         self.max = -math.inf
-        self.recent: deque = deque(maxlen=window)
+        # ring buffer of the latest samples: fixed memory (8 bytes each) for a months-long run
+        self._ring = np.zeros(window, np.float64)
+        self._next = 0
 
     def add(self, ms: float) -> None:
         ms = float(ms)
@@ -38,7 +39,17 @@ class StageStats:
         self._m2 += delta * (ms - self._mean)
         self.min = min(self.min, ms)
         self.max = max(self.max, ms)
-        self.recent.append(ms)
+        self._ring[self._next % len(self._ring)] = ms
+        self._next += 1
+
+    @property
+    def recent(self) -> np.ndarray:
+        """The latest samples (at most ``window``), oldest first."""
+        n = len(self._ring)
+        if self._next <= n:
+            return self._ring[:self._next].copy()
+        i = self._next % n
+        return np.concatenate([self._ring[i:], self._ring[:i]])
 
     @property
     def mean(self) -> float:
@@ -50,17 +61,16 @@ class StageStats:
         return math.sqrt(self._m2 / self.n) if self.n else math.nan
 
     def percentile(self, q: float) -> float:
-        if not self.recent:
+        if not self.n:
             return math.nan
-        return float(np.percentile(np.fromiter(self.recent, float), q))
+        return float(np.percentile(self._ring[:min(self._next, len(self._ring))], q))
 
     def summary(self) -> dict:
         """``{n, mean, std, min, p50, p95, p99, max}`` in ms (None where there is no sample)."""
         if not self.n:
             return {"n": 0, "mean": None, "std": None, "min": None, "p50": None, "p95": None,
                     "p99": None, "max": None}
-        arr = np.fromiter(self.recent, float)
-        p50, p95, p99 = np.percentile(arr, PERCENTILES)
+        p50, p95, p99 = np.percentile(self._ring[:min(self._next, len(self._ring))], PERCENTILES)
         r = lambda v: round(float(v), 3)  # noqa: E731
         return {"n": self.n, "mean": r(self.mean), "std": r(self.std), "min": r(self.min),
                 "p50": r(p50), "p95": r(p95), "p99": r(p99), "max": r(self.max)}
