@@ -51,9 +51,12 @@ def drive_target(endpoint: str, stop: threading.Event, log: list) -> None:
     without_since = time.monotonic()
     while not stop.wait(0.5):
         try:
-            st = control_request(endpoint, "status", timeout_s=5.0)["status"]
+            reply = control_request(endpoint, "status", timeout_s=5.0)
         except TimeoutError:
             continue
+        if not reply.get("ok"):      # the loop was busy or has ended
+            continue
+        st = reply["status"]
         tgt = st.get("target") or {}
         if tgt.get("state") in ("tracking", "reidentified"):
             without_since = time.monotonic()
@@ -62,7 +65,10 @@ def drive_target(endpoint: str, stop: threading.Event, log: list) -> None:
             continue
         ids = st.get("person_ids") or []
         if ids:
-            r = control_request(endpoint, "set_target", id=ids[0], timeout_s=5.0)
+            try:
+                r = control_request(endpoint, "set_target", id=ids[0], timeout_s=5.0)
+            except TimeoutError:
+                continue
             log.append({"t": round(time.monotonic(), 1), "id": ids[0], "ok": r.get("ok"),
                         "error": r.get("error")})
             without_since = time.monotonic()
@@ -75,7 +81,15 @@ def main() -> int:
     ap.add_argument("--config", default=None)
     ap.add_argument("--imgsz", type=int, default=640)
     ap.add_argument("--out", default=str(RESULTS))
+    ap.add_argument("--render", metavar="JSON", help="only re-render runtime.md from a runtime.json")
     a = ap.parse_args()
+    if a.render:
+        r = json.loads(Path(a.render).read_text())
+        r.update(rss_figures(r))
+        Path(a.render).write_text(json.dumps(r, indent=1))
+        Path(a.render).with_suffix(".md").write_text(render_md(r))
+        print(render_md(r))
+        return 0
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     video = find_video(a.source)
     cfg = load_config(a.config, overrides={
@@ -109,8 +123,7 @@ def main() -> int:
         finally:
             stop.set()
         lines = sum(1 for _ in open(Path(tmp) / "frames.jsonl"))
-    after_warm = [r for t, r in rss_series if t >= WARMUP_S]
-    rss_start = after_warm[0] if after_warm else s["rss_mb_start"]
+    rss_start = rss_at(rss_series, WARMUP_S) or s["rss_mb_start"]
     rss_end = s["rss_mb"]
     growth = 100.0 * (rss_end - rss_start) / rss_start
     stages = {k: {q: v.get(q) for q in ("n", "mean", "p50", "p95", "max")} for k, v in s["stages"].items()}
@@ -132,6 +145,7 @@ def main() -> int:
         "goals": {"hz_5_with_lt_1pct_misses": s["achieved_hz"] >= 4.95 and s["deadline_miss_rate"] < 0.01,
                   "rss_growth_lt_5pct": growth < 5.0},
     }
+    res.update(rss_figures(res))
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "runtime.json").write_text(json.dumps(res, indent=1))
@@ -140,7 +154,28 @@ def main() -> int:
     return 0
 
 
+def rss_at(series: list, t: float):
+    """The first RSS sample at or after ``t`` seconds."""
+    return next((mb for ts, mb in series if ts >= t), None)
+
+
+def rss_figures(r: dict) -> dict:
+    """Growth from the 10 s and the 60 s sample (after the workers' first steps) to the end,
+    and the slope over the second half of the run (a leak keeps rising there)."""
+    series, end = r["rss_series"], r["rss_mb_end"]
+    at60 = rss_at(series, 60.0)
+    half = [(t, mb) for t, mb in series if t >= r["seconds"] / 2]
+    slope = None
+    if len(half) >= 2 and half[-1][0] > half[0][0]:
+        slope = 60.0 * (half[-1][1] - half[0][1]) / (half[-1][0] - half[0][0])
+    return {"rss_mb_60s": at60,
+            "rss_growth_from_60s_pct": None if not at60 else round(100.0 * (end - at60) / at60, 2),
+            "rss_slope_second_half_mb_per_min": None if slope is None else round(slope, 3)}
+
+
 def render_md(r: dict) -> str:
+    f = rss_figures(r)
+    g60 = "-" if f["rss_growth_from_60s_pct"] is None else f"{f['rss_growth_from_60s_pct']:+.2f} %"
     rows = "\n".join(f"| {k} | {v['n']} | {v['mean']} | {v['p50']} | {v['p95']} | {v['max']} |"
                      for k, v in r["stages"].items() if v.get("n"))
     g = r["goals"]
@@ -157,7 +192,10 @@ providers {', '.join(r['providers'])}; tracker {r['tracker']}, groups {r['groups
 | dropped frames (camera-rate replay, by design) | {r['dropped_frames']} | - |
 | e2e latency p50 / p95 | {r['e2e_p50_ms']} / {r['e2e_p95_ms']} ms | - |
 | RSS start (after {WARMUP_S:.0f} s) / end | {r['rss_mb_start']} / {r['rss_mb_end']} MB ({r['rss_growth_pct']:+.2f} %) | < 5 % |
-| training steps/s | {r['train_steps_per_s']} | - |
+| RSS at 60 s / growth from there to the end | {f['rss_mb_60s']} MB / {g60} | < 5 % |
+| RSS slope over the second half | {f['rss_slope_second_half_mb_per_min']} MB/min | ~0 |
+| training steps/s | {r['train_steps_per_s']:.2f} | - |
+| target re-identifications / worker state | {r['target_workers'].get('reidentifications')} / {r['target_workers'].get('state')} | - |
 | goals met | Hz+misses: {g['hz_5_with_lt_1pct_misses']}, RSS: {g['rss_growth_lt_5pct']} | |
 
 | stage | n | mean ms | p50 | p95 | max |

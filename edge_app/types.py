@@ -120,9 +120,10 @@ class TargetState:
     score: Optional[float] = None
     xyz_map: Optional[list] = None
     velocity_map: Optional[list] = None
+    degraded: bool = False   # a re-ID worker is down: the target is kept while seen, never re-identified
 
     def to_json(self) -> dict:
-        return {"id": self.id, "state": self.state,
+        return {"id": self.id, "state": self.state, "degraded": bool(self.degraded),
                 "score": None if self.score is None else round(float(self.score), 4),
                 "xyz_map": _round_list(self.xyz_map), "velocity_map": _round_list(self.velocity_map)}
 

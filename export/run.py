@@ -68,23 +68,17 @@ def run_export(cfg: Config, force: bool = False, only: list | None = None) -> di
             replace(build_detector(cfg, models_dir, images))
             report["detector"] = f"exported in {time.time() - t0:.1f} s"
     if "embedder" in wanted:
-        try:
-            from export.reid_cnn import export_reid_cnn
-        except ImportError:
-            export_reid_cnn = None
-        if export_reid_cnn is not None:
-            t0 = time.time()
-            replace(export_reid_cnn(cfg, models_dir))
-            report["embedder"] = f"done in {time.time() - t0:.1f} s"
+        from export.reid_cnn import export_reid_cnn
+
+        t0 = time.time()
+        replace(export_reid_cnn(cfg, models_dir))
+        report["embedder"] = f"checked/exported in {time.time() - t0:.1f} s"
     if "ocbp" in wanted:
-        try:
-            from export.ocbp_graph import export_ocbp
-        except ImportError:
-            export_ocbp = None
-        if export_ocbp is not None:
-            t0 = time.time()
-            replace(export_ocbp(cfg, models_dir))
-            report["ocbp"] = f"done in {time.time() - t0:.1f} s"
+        from export.ocbp_graph import export_ocbp
+
+        t0 = time.time()
+        replace(export_ocbp(cfg, models_dir))
+        report["ocbp"] = f"checked/exported in {time.time() - t0:.1f} s"
     final = load_manifest(models_dir)
     final["report"] = report
     return final

@@ -10,6 +10,8 @@ SERVICE_CONFIG    ?= /etc/edge-app/config.yaml
 SERVICE_BUILD     ?= build/systemd
 # verify needs an ExecStart that exists: the local venv's edge-app (pip install -e .)
 VERIFY_VENV       ?= $(CURDIR)/.venv
+# security: fail above this exposure (systemd scale x10: 30 = 3.0; ours is 2.0)
+SERVICE_MAX_EXPOSURE ?= 30
 
 .PHONY: install-service verify-service
 
@@ -35,4 +37,4 @@ verify-service:
 	sed 's#/opt/edge-app/venv#$(VERIFY_VENV)#g' $(SERVICE_UNIT) > $(SERVICE_BUILD)/verify/edge-app.service
 	@test -x $(VERIFY_VENV)/bin/edge-app || { echo "verify-service: $(VERIFY_VENV)/bin/edge-app missing (pip install -e .)"; exit 1; }
 	systemd-analyze verify $(SERVICE_BUILD)/verify/edge-app.service
-	systemd-analyze security --offline=yes --threshold=5 $(SERVICE_BUILD)/verify/edge-app.service
+	systemd-analyze security --offline=yes --threshold=$(SERVICE_MAX_EXPOSURE) $(SERVICE_BUILD)/verify/edge-app.service

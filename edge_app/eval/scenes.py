@@ -50,9 +50,11 @@ SCENE_FILE, RECORDING, VIDEO = "scene.json", "scene.mcap", "video.mp4"
 GT_PERSONS, GT_GROUPS, GT_TARGET = "gt/persons.txt", "gt/groups.json", "gt/target.txt"
 MIN_HEADING_M = 0.2        # a displacement shorter than this gives no walking direction
 HEADING_WINDOW_S = 1.0     # walking direction = displacement over this long
-SELECTION_FRAMES = 3       # the target must be nearest the image centre in this many first frames
+SELECTION_FRAMES = 6       # the target must be nearest the image centre in this many first frames
+                           # (trackers confirm a track after min_hits = 3 frames; the pipeline then selects)
 MAX_TARGET_TRIES = 40      # target candidates tried before giving up
 IOU_MATCH = 0.5            # a track matches a true person at this IoU (MOT Challenge)
+SEEN_ENOUGH = 0.8          # a candidate target seen this share of the window is taken at once
 CROSSING_TAIL_S = 2.0      # frames kept after the target leaves the view; last crossing this early
 
 
@@ -348,7 +350,7 @@ def _crossers(target: Trajectory, times, poses, s: ScenesSettings, rng, t_end: f
     return out, info
 
 
-def _plan(scene: Scene, trajs: dict, camera: str, s: ScenesSettings, rng, sim_interval: float):
+def _plan(scene: Scene, trajs: dict, camera: str, s: ScenesSettings, rng):
     """Candidate plans (target, window, camera path), best first."""
     dt = 1.0 / s.render_hz
     window = s.window_frames * dt
@@ -376,36 +378,46 @@ def _plan(scene: Scene, trajs: dict, camera: str, s: ScenesSettings, rng, sim_in
         yield Plan(pid, t0, times, poses, people, [], side)
 
 
-def target_in_view(plan: Plan, s: ScenesSettings) -> np.ndarray:
-    """[n] whether the target, alone, would be in the ground truth (geometry only)."""
-    tr = plan.people[plan.target]
-    aspect = Sprite(np.zeros((100, 35, 3), np.uint8), np.full((100, 35), 255, np.uint8), "")
-    out = np.zeros(len(plan.times), bool)
+def target_visibility(plan: Plan, s: ScenesSettings, sim_settings) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame, from box geometry alone (no sprites): is the target inside the image, and is it
+    seen (unoccluded box share >= ``min_visible``, as eval.sim's raster counts it)."""
+    from edge_app.eval.sim import visible_fraction
+
+    shape = Sprite(np.zeros((100, 35, 3), np.uint8), np.full((100, 35), 255, np.uint8), "")
+    inside = np.zeros(len(plan.times), bool)
+    seen = np.zeros(len(plan.times), bool)
     for k, t in enumerate(plan.times):
-        p = place_person(plan.target, tr.at(float(t)), plan.poses[k], aspect, s) if tr.present(float(t)) else None
-        if p is None:
+        placed = [p for p in (place_person(pid, tr.at(float(t)), plan.poses[k], shape, s)
+                              for pid, tr in plan.people.items() if tr.present(float(t))) if p is not None]
+        ti = next((i for i, p in enumerate(placed) if p.pid == plan.target), None)
+        if ti is None:
             continue
-        x1, y1, x2, y2 = p.rect
-        inside = max(0, min(x2, s.image_width) - max(x1, 0)) * max(0, min(y2, s.image_height) - max(y1, 0))
-        out[k] = inside >= s.min_visible * (x2 - x1) * (y2 - y1) and min(y2, s.image_height) - max(y1, 0) >= s.min_box_height_px
-    return out
+        x1, y1, x2, y2 = placed[ti].rect
+        area = max(0, min(x2, s.image_width) - max(x1, 0)) * max(0, min(y2, s.image_height) - max(y1, 0))
+        inside[k] = (area >= s.min_visible * (x2 - x1) * (y2 - y1)
+                     and min(y2, s.image_height) - max(y1, 0) >= s.min_box_height_px)
+        boxes = np.array([p.rect for p in placed], np.float64)
+        vis = visible_fraction(boxes, np.array([p.depth for p in placed]), sim_settings)
+        seen[k] = inside[k] and vis[ti] >= s.min_visible
+    return inside, seen
 
 
-def finish_plan(plan: Plan, s: ScenesSettings, rng) -> Optional[Plan]:
-    """Cut the window to the target's first stay in view (plus a tail) and add the crossing
-    walkers inside that stay; None when the stay is shorter than ``min_target_s``."""
-    view = target_in_view(plan, s)
-    if not view[0]:
+def finish_plan(plan: Plan, s: ScenesSettings, rng, sim_settings) -> Optional[tuple[Plan, int]]:
+    """Cut the window to the target's first stay in the image (plus a tail) and add the
+    crossing walkers while it is seen; returns (plan, frames seen) or None when the stay is
+    shorter than ``min_target_s``."""
+    inside, seen = target_visibility(plan, s, sim_settings)
+    if not inside[0]:
         return None
-    end = int(np.argmin(view)) if not view.all() else len(view)   # first frame out of view
+    end = int(np.argmin(inside)) if not inside.all() else len(inside)   # first frame out of the image
     if end / s.render_hz < s.min_target_s:
         return None
-    keep = min(len(view), end + int(round(CROSSING_TAIL_S * s.render_hz)))
+    keep = min(len(inside), end + int(round(CROSSING_TAIL_S * s.render_hz)))
     times, poses = plan.times[:keep], plan.poses[:keep]
     people = {p: tr for p, tr in plan.people.items() if tr.span[1] >= times[0] and tr.span[0] <= times[-1]}
     extra, info = _crossers(plan.people[plan.target], times, poses, s, rng, float(plan.times[end - 1]))
     people.update(extra)
-    return Plan(plan.target, plan.t0, times, poses, people, info, plan.side)
+    return Plan(plan.target, plan.t0, times, poses, people, info, plan.side), int(seen[:end].sum())
 
 
 def _assign_sprites(plan: Plan, scene: Scene, bank: SpriteBank, s: ScenesSettings, rng) -> dict:
@@ -516,13 +528,15 @@ def make_scene(from_dir: str, camera: str, seed: int, out: str, cfg, bank: Optio
             return plate, ground_depth(pose, s, rays)[0]
         return floor_background(pose, s, rays)
 
+    sim_settings = dataclasses.replace(cfg.eval.sim, image_width=s.image_width, image_height=s.image_height)
     plan = sprites = None
-    tried = 0
-    for cand in _plan(scene, trajs, camera, s, rng, cfg.eval.sim.annotation_interval_s):
+    tried, best = 0, -1
+    for cand in _plan(scene, trajs, camera, s, rng):
         tried += 1
-        cand = finish_plan(cand, s, rng)
-        if cand is None:
+        done = finish_plan(cand, s, rng, sim_settings)
+        if done is None:
             continue
+        cand, n_seen = done
         spr = _assign_sprites(cand, scene, bank, s, rng)
         ok = True
         for k in range(min(SELECTION_FRAMES, len(cand.times))):
@@ -530,8 +544,12 @@ def make_scene(from_dir: str, camera: str, seed: int, out: str, cfg, bank: Optio
             if _nearest_centre(ground_truth(render_plan_frame(cand, k, spr, bank, bg, bgd, s), s), s) != cand.target:
                 ok = False
                 break
-        if ok:
-            plan, sprites = cand, spr
+        # The target seen for (nearly) the whole window is best; else the longest of a few.
+        if ok and n_seen > best:
+            plan, sprites, best = cand, spr, n_seen
+            if n_seen >= SEEN_ENOUGH * s.window_frames:
+                break
+        if plan is not None and tried >= MAX_TARGET_TRIES // 4:
             break
     if plan is None:
         raise ValueError(f"{scene.name}: none of {tried} target candidates stays in view for "

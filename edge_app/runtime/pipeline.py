@@ -171,7 +171,6 @@ class Pipeline:
         self.source_error: Optional[str] = None
         self.grabber: Optional[LatestFrameGrabber] = None
         self.rss_start = rss_mb()
-        self._stage_sum: dict = {}
 
     # ------------------------------------------------------------------ construction
 
@@ -185,11 +184,16 @@ class Pipeline:
             source = open_source(request.source_uri, cfg.source)
         try:
             stages = stages or build_stages(cfg)
+        except BaseException:
+            source.close()
+            raise
+        try:
             meta = {"source": getattr(source, "name", request.source_uri),
                     "providers": ",".join(stages.providers())}
             outputs = open_outputs(cfg.outputs, request.out_dir, source.fps or cfg.runtime.rate_hz,
                                    request.save_video, request.record_path, meta)
         except BaseException:
+            stages.close(cfg.runtime.worker_join_timeout_s)  # the target's worker threads
             source.close()
             raise
         pipe = cls(cfg, stages, source, outputs, request, notifier)

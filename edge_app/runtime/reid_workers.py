@@ -263,7 +263,8 @@ class TargetReID:
             return TargetState(id=self.machine.target_id if self.machine.state != LOST else None,
                                state=self.machine.state, score=self.machine.score,
                                xyz_map=None if pos is None else pos.tolist(),
-                               velocity_map=None if vel is None else vel.tolist())
+                               velocity_map=None if vel is None else vel.tolist(),
+                               degraded=not (self.trainer_worker.alive and self.scorer_worker.alive))
 
     def _view(self, track, feature_maps) -> Optional[PersonView]:
         fmap = None

@@ -1,0 +1,283 @@
+"""Benchmark scenes: renderer geometry, occlusion order, determinism, ground truth, scoring."""
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from edge_app.eval import scenes as sc
+from edge_app.eval.scenes_settings import ScenesSettings
+from edge_app.eval.sim import CameraPose
+from edge_app.eval.sprites import CROWD, Sprite, SpriteBank, ccf_sprites, keypoints_plausible
+from edge_app.tracking.mot_io import read_mot
+
+SMALL = dict(image_width=320, image_height=240, focal_px=230.0, window_frames=30, min_target_s=4.0,
+             first_crossing_s=1.0, background_still="floor", background_following="floor")
+
+
+@pytest.fixture(scope="module")
+def small_settings():
+    return ScenesSettings(**SMALL)
+
+
+@pytest.fixture(scope="module")
+def bank(shared_data, small_settings):
+    """A bank from the ccf crops only (no detector needed); a plain 'crowd' identity made of the
+    ccf look-alikes so everyone gets a sprite."""
+    b = SpriteBank()
+    ccf_sprites(str(shared_data / "reid" / "ccf"), small_settings, b)
+    b.add("crowd-ccf", CROWD, b.identities["ccf-neg-01"][:4])
+    return b
+
+
+def _solid_sprite(h=100, w=40, colour=(0, 0, 255)):
+    return Sprite(np.full((h, w, 3), colour, np.uint8), np.full((h, w), 255, np.uint8), "test")
+
+
+def _level_pose(s):
+    return CameraPose(0.0, 0.0, s.camera_height_m, 0.0, 0.0)  # at the origin looking along +x
+
+
+# --------------------------------------------------------------------------- geometry
+
+@pytest.mark.parametrize("d", [2.0, 4.0, 8.0])
+def test_person_at_distance_d_has_expected_pixel_height(d):
+    s = ScenesSettings()
+    p = sc.place_person(1, (d, 0.0), _level_pose(s), _solid_sprite(), s)
+    x1, y1, x2, y2 = p.rect
+    assert abs((y2 - y1) - s.focal_px * s.person_height_m / d) <= 1.0
+    # Feet on the projected ground point, head at 1.7 m, centred (the person is straight ahead).
+    assert abs(y2 - (s.image_height / 2 + s.focal_px * s.camera_height_m / d)) <= 1.0
+    assert abs((x1 + x2) / 2 - s.image_width / 2) <= 1.0
+    assert abs((x2 - x1) - (y2 - y1) * 40 / 100) <= 1.0   # the sprite keeps its aspect ratio
+    assert p.depth == pytest.approx(d)
+
+
+def test_person_to_the_left_is_left_and_behind_camera_is_dropped():
+    s = ScenesSettings()
+    left = sc.place_person(1, (4.0, 1.0), _level_pose(s), _solid_sprite(), s)  # +y is left of +x
+    assert (left.rect[0] + left.rect[2]) / 2 == pytest.approx(s.image_width / 2 - s.focal_px * 1.0 / 4.0, abs=1.0)
+    assert sc.place_person(2, (-3.0, 0.0), _level_pose(s), _solid_sprite(), s) is None
+
+
+def test_nearer_person_occludes_farther_whatever_the_input_order():
+    s = ScenesSettings(image_width=320, image_height=240, focal_px=230.0)
+    pose = _level_pose(s)
+    near = sc.place_person(1, (3.0, 0.0), pose, _solid_sprite(colour=(0, 0, 255)), s)
+    far = sc.place_person(2, (6.0, 0.1), pose, _solid_sprite(colour=(255, 0, 0)), s)
+    bg = np.zeros((240, 320, 3), np.uint8)
+    bgd = np.full((240, 320), np.nan, np.float32)
+    a = sc.render(bg, bgd, [far, near], s)
+    b = sc.render(bg, bgd, [near, far], s)
+    assert np.array_equal(a.bgr, b.bgr)
+    cy, cx = 120 + 20, 160
+    assert tuple(a.bgr[cy, cx]) == (0, 0, 255)          # the near (red) one is on top
+    assert a.depth[cy, cx] == pytest.approx(near.depth)
+    vis = dict(zip([p.pid for p in a.placed], a.visible))
+    assert vis[1] == pytest.approx(1.0, abs=0.01)
+    assert vis[2] < 0.5                                  # hidden behind the near one
+    gt_ids = [pid for pid, _ in sc.ground_truth(a, s)]
+    assert gt_ids == [1]
+
+
+def test_gt_box_is_the_rendered_sprite_extent(bank):
+    s = ScenesSettings(image_width=320, image_height=240, focal_px=230.0)
+    pose = _level_pose(s)
+    spr = bank.identities["ccf-target"][0]
+    people = [sc.place_person(7, (4.0, 0.8), pose, spr, s), sc.place_person(9, (5.0, -1.2), pose, spr, s)]
+    r = sc.render(np.zeros((240, 320, 3), np.uint8), np.full((240, 320), np.nan, np.float32), people, s)
+    for i, (pid, box) in enumerate(sc.ground_truth(r, s)):
+        ys, xs = np.nonzero(r.labels == i)
+        # The sprite is cropped tight to its mask: its painted pixels span the box (1 px tolerance).
+        assert abs(xs.min() - box[0]) <= 1 and abs(xs.max() + 1 - box[2]) <= 1
+        assert abs(ys.min() - box[1]) <= 1 and abs(ys.max() + 1 - box[3]) <= 1
+
+
+def test_floor_depth_matches_ground_geometry():
+    s = ScenesSettings(image_width=320, image_height=240, focal_px=230.0)
+    img, depth = sc.floor_background(_level_pose(s), s)
+    assert img.shape == (240, 320, 3) and img.dtype == np.uint8
+    row = 200  # below the horizon: depth = f * camera height / (v - cy)
+    v = row + 0.5 - 120
+    assert depth[row, 160] == pytest.approx(s.focal_px * s.camera_height_m / v, rel=1e-4)
+    assert np.all(np.isnan(depth[:120]))                  # above the horizon: no reading
+
+
+def test_keypoint_plausibility():
+    s = ScenesSettings(bank_min_keypoints=4)
+    kp = np.zeros((17, 3), np.float32)
+    for i, y in ((0, 10), (5, 30), (6, 30), (11, 60), (12, 60), (15, 100), (16, 100)):
+        kp[i] = (50, y, 0.9)
+    assert keypoints_plausible(kp, s)
+    upside_down = kp.copy()
+    upside_down[:, 1] = 110 - upside_down[:, 1]
+    assert not keypoints_plausible(upside_down, s)
+
+
+# --------------------------------------------------------------------------- made scenes
+
+def _digest(folder: Path) -> dict:
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def made(tmp_path_factory, shared_data, cfg, bank, small_settings):
+    root = tmp_path_factory.mktemp("scenes")
+    src = str(shared_data / "groups" / "zara01")
+    infos = {}
+    for name, seed, camera in (("a", 3, "following"), ("b", 3, "following"), ("c", 4, "following"),
+                               ("s", 3, "still")):
+        infos[name] = sc.make_scene(src, camera, seed, str(root / name), cfg, bank=bank, settings=small_settings)
+    return root, infos
+
+
+def test_same_seed_same_bytes_other_seed_differs(made):
+    root, infos = made
+    a, b, c = _digest(root / "a"), _digest(root / "b"), _digest(root / "c")
+    assert set(a) == {"scene.mcap", "scene.json", "gt/persons.txt", "gt/groups.json", "gt/target.txt"}
+    assert a == b
+    assert a != c
+
+
+def test_ground_truth_is_consistent(made, small_settings):
+    root, infos = made
+    for name in ("a", "s"):
+        d, info = root / name, infos[name]
+        s = small_settings
+        n = info["window"]["frames"]
+        gt = read_mot(str(d / "gt" / "persons.txt"))
+        assert gt.frames.min() >= 1 and gt.frames.max() <= n
+        x1, y1 = gt.tlwh[:, 0], gt.tlwh[:, 1]
+        assert np.all(x1 >= 0) and np.all(y1 >= 0)
+        assert np.all(x1 + gt.tlwh[:, 2] <= s.image_width + 1e-6)
+        assert np.all(y1 + gt.tlwh[:, 3] <= s.image_height + 1e-6)
+        assert np.all(gt.tlwh[:, 3] >= s.min_box_height_px)
+        for f in range(1, n + 1):  # one row per person and frame
+            ids = gt.ids[gt.rows_of(f)]
+            assert len(ids) == len(set(ids.tolist()))
+        groups = sc.read_gt_groups(str(d))
+        assert sorted(groups) == list(range(1, n + 1))
+        for f, gs in groups.items():
+            present = set(gt.ids[gt.rows_of(f)].tolist())
+            for _, members in gs:
+                assert len(members) >= 2 and set(members) <= present
+        target = sc.read_gt_target(str(d))
+        assert sorted(target) == list(range(1, n + 1))
+        tid = info["target_id"]
+        seen = 0
+        for f, box in target.items():
+            rows = gt.rows_of(f)
+            mine = rows[gt.ids[rows] == tid]
+            if box is None:
+                assert len(mine) == 0
+                continue
+            seen += 1
+            assert len(mine) == 1
+            t = gt.tlwh[mine[0]]
+            np.testing.assert_allclose(box, [t[0], t[1], t[0] + t[2], t[1] + t[3]], atol=0.011)
+        assert target[1] is not None                       # the target is there at the start
+        assert seen >= 0.5 * n
+        assert info["sprites"][str(tid)] == "ccf-target"
+        assert info["target_occlusions"] >= 2               # it crosses behind distractors twice
+        assert len(info["crossers"]) == s.target_crossings
+        assert all(info["sprites"][str(c["id"])].startswith("ccf-neg") for c in info["crossers"])
+
+
+def test_recording_replays_with_depth_and_intrinsics(made, cfg, small_settings):
+    from edge_app.sources import open_source
+
+    root, infos = made
+    src = open_source(str(root / "a" / "scene.mcap"), cfg.source)
+    frames = []
+    while (f := src.read()) is not None:
+        frames.append(f)
+    src.close()
+    assert [f.index for f in frames] == list(range(infos["a"]["window"]["frames"]))
+    f0 = frames[0]
+    assert f0.bgr.shape == (240, 320, 3) and f0.depth.shape == (240, 320)
+    assert f0.intrinsics.fx == small_settings.focal_px
+    # The target stands 1.4 m ahead of the following camera: its depth at the image centre.
+    tgt = sc.read_gt_target(str(root / "a"))[1]
+    cx, cy = int((tgt[0] + tgt[2]) / 2), int((tgt[1] + tgt[3]) / 2)
+    assert f0.depth[cy - 2:cy + 3, cx - 2:cx + 3].mean() == pytest.approx(small_settings.follow_distance_m, abs=0.15)
+
+
+def test_bad_camera_and_bad_gt_rows_are_named(tmp_path, shared_data, cfg, bank, small_settings):
+    with pytest.raises(ValueError, match="camera"):
+        sc.make_scene(str(shared_data / "groups" / "eth"), "drone", 0, str(tmp_path / "x"), cfg, bank=bank,
+                      settings=small_settings)
+    (tmp_path / "gt").mkdir()
+    (tmp_path / "gt" / "target.txt").write_text("1,2,3,4,5\n2,1,2\n")
+    with pytest.raises(ValueError, match=r"target\.txt:2"):
+        sc.read_gt_target(str(tmp_path))
+
+
+# --------------------------------------------------------------------------- scoring
+
+def _oracle_jsonl(scene_dir: Path, path: Path, wrong_target_frames=()):
+    """frames.jsonl reporting exactly the ground truth (ids = true ids)."""
+    info = json.loads((scene_dir / "scene.json").read_text())
+    gt = read_mot(str(scene_dir / "gt" / "persons.txt"))
+    groups = sc.read_gt_groups(str(scene_dir))
+    with open(path, "w") as fh:
+        for k in range(info["window"]["frames"]):
+            f = k + 1
+            rows = gt.rows_of(f)
+            persons = [{"id": int(gt.ids[r]), "box": [float(gt.tlwh[r, 0]), float(gt.tlwh[r, 1]),
+                        float(gt.tlwh[r, 0] + gt.tlwh[r, 2]), float(gt.tlwh[r, 1] + gt.tlwh[r, 3])],
+                        "score": 1.0} for r in rows]
+            ids = {p["id"] for p in persons}
+            tid = info["target_id"] if info["target_id"] in ids else None
+            if f in wrong_target_frames:
+                tid = next((i for i in sorted(ids) if i != info["target_id"]), None)
+            fh.write(json.dumps({"frame": k, "persons": persons, "target": {"id": tid},
+                                 "groups": [{"id": gi, "members": m} for gi, m in groups.get(f, [])]}) + "\n")
+
+
+def test_scoring_of_a_perfect_run_and_of_a_wrong_target(made, cfg, tmp_path):
+    root, infos = made
+    d = root / "s"
+    _oracle_jsonl(d, tmp_path / "perfect.jsonl")
+    fig = sc.eval_scene(str(d), cfg, frames_jsonl=str(tmp_path / "perfect.jsonl"))
+    assert fig["idf1"] == pytest.approx(1.0) and fig["mota"] == pytest.approx(1.0)
+    assert fig["target_success_rate"] == pytest.approx(1.0)
+    assert fig["target_losses"] == 0
+    if fig["groups"]["true_groups"]:
+        assert fig["group_f1_23"] == pytest.approx(1.0)
+    target = sc.read_gt_target(str(d))
+    visible = [f for f, b in target.items() if b is not None]
+    wrong = set(visible[2:5])  # three frames reported on someone else (when someone else is there)
+    gt = read_mot(str(d / "gt" / "persons.txt"))
+    wrong = {f for f in wrong if len(gt.rows_of(f)) >= 2}
+    _oracle_jsonl(d, tmp_path / "wrong.jsonl", wrong_target_frames=wrong)
+    fig2 = sc.eval_scene(str(d), cfg, frames_jsonl=str(tmp_path / "wrong.jsonl"))
+    # A wrong person is a failure when its centre is further than 50 px from the target's.
+    tid = infos["s"]["target_id"]
+    expected_fails = 0
+    for f in wrong:
+        rows = gt.rows_of(f)
+        other = next(r for r in rows[np.argsort(gt.ids[rows])] if gt.ids[r] != tid)
+        centre = lambda b: np.array([b[0] + b[2] / 2, b[1] + b[3] / 2])  # noqa: E731
+        t = target[f]
+        expected_fails += int(np.hypot(*(centre(gt.tlwh[other]) - (t[:2] + t[2:]) / 2)) > 50.0)
+    assert wrong and fig2["target_frames"] == len(visible)
+    assert len(visible) - fig2["target_successes"] == expected_fails
+    assert fig2["target_success_rate"] == pytest.approx(1.0 - expected_fails / len(visible))
+    table = sc.format_scene_table([fig, fig2])
+    assert "IDF1" in table and table.count("\n") == 2
+
+
+def test_score_target_counts_losses_recoveries_and_delay():
+    box = np.array([100.0, 100.0, 140.0, 200.0])
+    gt = {1: box, 2: box, 3: None, 4: None, 5: box, 6: box, 7: box, 8: box}
+    far = box + 200.0
+    pred = {1: box, 2: box, 3: None, 4: None, 5: far, 6: far, 7: box, 8: box + 10.0}
+    fig = sc.score_target(gt, pred, 50.0, 5.0)
+    assert fig["target_frames"] == 6 and fig["target_successes"] == 4
+    assert fig["target_success_rate"] == pytest.approx(4 / 6)
+    assert fig["target_losses"] == 1 and fig["target_recoveries"] == 1
+    assert fig["reid_delay_s_mean"] == pytest.approx(2 / 5.0)  # found 2 frames after it reappeared
