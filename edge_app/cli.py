@@ -37,7 +37,7 @@ def cmd_run(args) -> int:
     if args.tracker:
         over["tracking"] = {"tracker": args.tracker}
     if args.target is not None:
-        over["reid"] = {"target_id": args.target}
+        over["reid"] = {"selection": {"mode": "id", "track_id": args.target}}
     cfg = _config(args, over)
     summary = run_pipeline(cfg, args.source or cfg.source.uri, args.out, args.max_frames,
                            args.save_video or cfg.outputs.save_video, args.record)
