@@ -126,7 +126,7 @@ groups:
     ncuts_k: 2  # number of clusters NCuts splits each frame into [source: REGROUP paper (Taylor & Riek, HRI 2022) (NCuts+K baseline, K = 2)]
     stsc_max_clusters: 8  # largest number of clusters self-tuning SC tries [source: ours (frames hold <= 27 people)]
     stsc_neighbour: 7  # local scale sigma_i = distance to this neighbour [source: Zelnik-Manor & Perona 2004]
-    stsc_cost_tolerance: 0.001  # prefer more clusters while the alignment quality is within this of the best [source: Zelnik-Manor & Perona's code]
+    stsc_cost_tolerance: 0.01  # take the smallest cluster count whose mean excess alignment cost J/n - 1 is at most this [source: ours (ZP's lowest-cost rule splits small frames)]
     discretisation_iterations: 20  # Yu-Shi rotation iterations per cluster count [source: ours]
   # crowd indication feature (CIF)
   crowd:
@@ -192,7 +192,7 @@ reid:
     delta_reid: 0.8  # a candidate scoring above this is the target [source: OCBP paper]
     confirm_frames: 2  # consecutive scored frames above delta_reid before re-identification (paper: 1; public code asks for several) [source: closest public OCBP code]
     min_train_steps: 50  # training steps before the model may re-identify [source: design choice]
-    min_positives: 3  # positive samples before the model may re-identify [source: design choice]
+    min_positives: 3  # positive samples received (stored or merged) before the model may re-identify [source: design choice]
     exclusion: true  # ids seen as non-target while the target was visible are never candidates [source: OCBP paper]
   # 3-D target in the map frame
   transform:
@@ -210,6 +210,7 @@ reid:
     blas_threads: 1  # BLAS / ORT threads in each worker
     restart_backoff_s: 0.5  # first restart delay of a dead worker (doubles, max 30 s)
     scorer: numpy  # re-ID scoring backend (bench/reid.py measures both)
+  ccf_train_steps: 300  # `edge-app eval target --ccf`: total training steps on moments 1-10 (samples arrive one by one, train_steps_per_sample after each, then the rest) [source: design choice]
 # main loop, workers, service
 runtime:
   rate_hz: 5.0  # main loop rate [source: design: 5 Hz]
@@ -222,6 +223,7 @@ runtime:
   worker_join_timeout_s: 5.0  # on shutdown, wait this long for each worker/output thread
   watchdog_fraction: 0.5  # ping WATCHDOG=1 at this fraction of WatchdogSec [source: sd_watchdog_enabled(3): half]
   status_every_s: 5.0  # period of the systemd STATUS= line
+  max_consecutive_errors: 10  # a frame whose processing raises is logged, counted and skipped; this many in a row end the run
   control_endpoint: tcp://127.0.0.1:5561  # ZeroMQ REP control socket of `edge-app serve` (set/clear target, status, timing); '' = off
   control_in_run: false  # also open the control socket in `edge-app run`
   control_reply_timeout_s: 2.0  # a set/clear target command waits this long for the main loop to apply it
@@ -235,6 +237,7 @@ outputs:
   video_fourcc: mp4v  # OpenCV FourCC of annotated.mp4
   dir: ''  # `serve` writes here; '' = $STATE_DIRECTORY (systemd) or ./out
   queue_size: 64  # frames each output may fall behind before it drops (counted) [source: chosen here (~13 s at 5 Hz)]
+  ordered_wait_s: 10.0  # realtime false (files in order): a full output queue makes the loop wait up to this long before the frame is dropped for that output; realtime never waits
   mcap: false  # write DIR/results.mcap (results; opens in Foxglove)
   mcap_ros2: false  # encode the MCAP as ROS 2 messages (CDR, profile ros2) so `ros2 bag` reads it too; false = JSON channels with a JSON schema
   mcap_thumbnails: false  # add JPEG thumbnails of the frames to the MCAP
