@@ -40,6 +40,15 @@ class FrameSource:
     def close(self) -> None:
         pass
 
+    def reopen(self) -> None:
+        """Close and open the device again (live sources: the runtime's reconnect).
+        Raises SourceError while the device is still gone."""
+        opener = getattr(self, "open", None)
+        if opener is None:
+            raise SourceError(f"{self.name}: this source cannot be reopened")
+        self.close()
+        opener()
+
     def __iter__(self) -> Iterator[Frame]:
         while True:
             frame = self.read()

@@ -85,6 +85,12 @@ class RecordingSource(FrameSource):
         self.settings = settings
         if not self.path.is_file():
             raise SourceError(f"{self.path}: no such recording")
+        # loop: each pass continues the clock and the frame numbers (they never go back)
+        self._t_offset = 0.0
+        self._index_offset = 0
+        self._t_first = self._t_last = None
+        self._index_last = -1
+        self._period = None
         self._open()
 
     def _open(self) -> None:
@@ -133,6 +139,13 @@ class RecordingSource(FrameSource):
                 if self.settings.loop and self.delivered:
                     self._file.close()
                     self._open()
+                    if self._period is None:   # end of the first pass
+                        span = (self._t_last or 0.0) - (self._t_first or 0.0)
+                        self._period = span / max(self.delivered - 1, 1)
+                        self._pass_span = span + self._period
+                        self._pass_frames = self._index_last + 1
+                    self._t_offset += self._pass_span
+                    self._index_offset += self._pass_frames
                     continue
                 return None
             info = json.loads(parts[INFO])
@@ -150,7 +163,12 @@ class RecordingSource(FrameSource):
                     depth[raw == 0] = np.nan
             intr = Intrinsics.from_dict(info["intrinsics"]) if info.get("intrinsics") else None
             self.delivered += 1
-            return Frame(index=index, t=float(info["t"]), bgr=bgr, depth=depth, intrinsics=intr,
+            t_rec = float(info["t"])
+            if self._t_first is None:
+                self._t_first = t_rec
+            if self._period is None:
+                self._t_last, self._index_last = t_rec, index
+            return Frame(index=index + self._index_offset, t=t_rec + self._t_offset, bgr=bgr, depth=depth, intrinsics=intr,
                          t_capture=time.monotonic())
 
     def close(self) -> None:

@@ -30,6 +30,8 @@ class VideoSource(FrameSource):
         self.frame_count = int(self.cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
         self._index = 0
         self._failures = 0
+        self._t_offset = 0.0   # loop: each pass continues the clock, timestamps never go back
+        self._t_last = 0.0
 
     def read(self) -> Optional[Frame]:
         while True:
@@ -45,7 +47,8 @@ class VideoSource(FrameSource):
                     continue
                 if self.settings.loop and self.delivered:
                     self.cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
-                    self._index = 0
+                    self._t_offset = self._t_last + (1.0 / self.fps if self.fps else 0.0)
+                    self._index = index = 0
                     ok, bgr = self.cap.read()
                     if not ok:
                         return None
@@ -58,7 +61,8 @@ class VideoSource(FrameSource):
                 continue
             self._failures = 0
             self.delivered += 1
-            t = index / self.fps if self.fps else time.monotonic() - self._t0
+            t = self._t_offset + index / self.fps if self.fps else time.monotonic() - self._t0
+            self._t_last = t
             return Frame(index=self.delivered - 1, t=float(t), bgr=bgr, t_capture=time.monotonic())
 
     def close(self) -> None:
