@@ -181,7 +181,7 @@ def goals(table):
 
 
 def markdown(table, meta, g) -> str:
-    lines = [f"# Person tracking on TUD-Campus + TUD-Stadtmitte (shipped detections)", "",
+    lines = ["# Person tracking on TUD-Campus + TUD-Stadtmitte (shipped detections)", "",
              f"{meta['when']} · {meta['machine']} · Python {meta['python']} · boxmot {meta['boxmot']} · "
              f"{meta['mean_dets_per_frame']:.1f} detections/frame · update() timed over "
              f"{meta['repeats']} passes, all trackers interleaved frame by frame in one process", "",

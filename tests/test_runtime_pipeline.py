@@ -5,7 +5,6 @@ the tracker and the group pipeline are the real ones. The end-to-end test at the
 runs the real models on vtest.avi when they are exported.
 """
 import json
-import os
 import threading
 import time
 from pathlib import Path
@@ -191,24 +190,11 @@ def test_profile_excludes_warmup_and_reports_the_contract_keys(tmp_path):
 
 # ---------------------------------------------------------------- real models, real video
 
-def _vtest():
-    for p in (os.environ.get("EDGE_APP_VTEST", ""), ROOT / ".cache/data/vtest.avi",
-              "/usr/share/doc/opencv-doc/examples/data/vtest.avi"):
-        if p and Path(p).is_file():
-            return str(p)
-    return None
-
-
-def test_run_pipeline_end_to_end_on_vtest(tmp_path):
+def test_run_pipeline_end_to_end_on_vtest(tmp_path, vtest, models_dir):
     from edge_app.config import config_from_dict
 
-    models = ROOT / "models" / "manifest.json"
-    if not models.is_file():
-        pytest.skip("models/manifest.json missing: run `edge-app export` first")
-    video = _vtest()
-    if video is None:
-        pytest.skip("vtest.avi not found (see shared/data/README.md; or set EDGE_APP_VTEST)")
-    cfg = config_from_dict({"export": {"models_dir": str(ROOT / "models")}, "reid": {"enabled": False}})
+    video = str(vtest)
+    cfg = config_from_dict({"export": {"models_dir": str(models_dir)}, "reid": {"enabled": False}})
     s = run_pipeline(cfg, video, str(tmp_path), max_frames=6, save_video=True)
     recs = _lines(tmp_path / "frames.jsonl")
     assert [r["frame"] for r in recs] == list(range(6)) and s["frames"] == 6

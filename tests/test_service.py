@@ -165,18 +165,13 @@ def test_sigterm_during_a_run_leaves_complete_readable_outputs(tmp_path):
     assert timing["frames"] == len(recs)
 
 
-def test_serve_under_a_fake_systemd(tmp_path):
+def test_serve_under_a_fake_systemd(tmp_path, vtest, models_dir):
     """The real thing: models warm -> READY=1, frames -> WATCHDOG=1, SIGTERM -> STOPPING=1, exit 0."""
-    if not (ROOT / "models" / "manifest.json").is_file():
-        pytest.skip("models/manifest.json missing: run `edge-app export` first")
-    video = ROOT / ".cache" / "data" / "vtest.avi"
-    video = Path(os.environ.get("EDGE_APP_VTEST", video))
-    if not video.is_file():
-        pytest.skip("vtest.avi not found (see shared/data/README.md; or set EDGE_APP_VTEST)")
+    video = vtest
     import yaml
 
     cfg = {"source": {"uri": str(video), "loop": True},
-           "export": {"models_dir": str(ROOT / "models")},
+           "export": {"models_dir": str(models_dir)},
            "runtime": {"realtime": True, "control_endpoint": "tcp://127.0.0.1:*", "status_every_s": 0.5},
            "reid": {"enabled": False},
            "outputs": {"dir": str(tmp_path / "state"), "mcap": True}}

@@ -19,7 +19,7 @@ from typing import Callable, Optional
 import numpy as np
 import onnxruntime as ort
 
-from edge_app.inference.manifest import ModelEntry, ModelError, find_model, load_manifest
+from edge_app.inference.manifest import ModelError, find_model, load_manifest
 from edge_app.inference.settings import InferenceSettings
 
 log = logging.getLogger(__name__)

@@ -4,22 +4,43 @@ The main loop takes the newest frame when it is ready for one; every frame the s
 delivered that the loop never took is counted as dropped (never queued up). A file source
 in realtime mode is replayed at its own frame rate (``pace_fps``) so it behaves like a
 camera.
+
+A live source whose read fails is reconnected (``reconnect``: first wait, doubling up to
+a bound, optionally a bounded number of attempts); meanwhile ``source_lost`` is true and
+the loop reports it. Each successful reconnect bumps ``stream_generation``.
 """
 from __future__ import annotations
 
 import logging
 import threading
 import time
+from dataclasses import dataclass
 from typing import Optional
 
 log = logging.getLogger(__name__)
 
 
+@dataclass(frozen=True)
+class ReconnectPolicy:
+    backoff_s: float = 0.5        # wait before the first reopen
+    max_backoff_s: float = 10.0   # the wait doubles up to this
+    max_attempts: int = 0         # reopen attempts per loss before giving up (0 = never give up)
+
+
 class LatestFrameGrabber:
     """Owns ``source.read()`` in a thread; ``take()`` hands out the newest unseen frame."""
 
-    def __init__(self, source, pace_fps: Optional[float] = None, clock=time.monotonic):
+    def __init__(self, source, pace_fps: Optional[float] = None, clock=time.monotonic,
+                 reconnect: Optional[ReconnectPolicy] = None):
         self.source = source
+        self.reconnect = reconnect
+        self.source_lost = False
+        self.lost_since: Optional[float] = None
+        self.lost_s_total = 0.0
+        self.reconnects = 0          # successful reconnects
+        self.reconnect_attempts = 0
+        self.stream_generation = 0
+        self.last_source_error: Optional[str] = None
         self.pace_fps = pace_fps if pace_fps and pace_fps > 0 else None
         self.clock = clock
         self._cond = threading.Condition()
@@ -47,7 +68,15 @@ class LatestFrameGrabber:
         next_t = self.clock()
         try:
             while not self._stop.is_set():
-                frame = self.source.read()
+                try:
+                    frame = self.source.read()
+                except Exception as e:  # noqa: BLE001 - a live device that vanished: reconnect
+                    if self.reconnect is None or not getattr(self.source, "is_live", False):
+                        raise
+                    if not self._reconnect(e):
+                        break
+                    next_t = self.clock()
+                    continue
                 if frame is None:
                     break
                 if not frame.t_capture:
@@ -72,6 +101,38 @@ class LatestFrameGrabber:
             with self._cond:
                 self.ended = True
                 self._cond.notify_all()
+
+    def _reconnect(self, error: BaseException) -> bool:
+        """Reopen the source with doubling back-off; False if stopped or out of attempts."""
+        name = getattr(self.source, "name", "?")
+        pol = self.reconnect
+        self.source_lost, self.lost_since = True, self.clock()
+        self.last_source_error = f"{type(error).__name__}: {error}"
+        log.error("source %s lost (%s); reconnecting", name, error)
+        delay, attempts = pol.backoff_s, 0
+        try:
+            while not self._stop.wait(delay):
+                attempts += 1
+                self.reconnect_attempts += 1
+                try:
+                    self.source.reopen()
+                except Exception as e:  # noqa: BLE001 - still gone: wait longer
+                    self.last_source_error = f"{type(e).__name__}: {e}"
+                    if pol.max_attempts and attempts >= pol.max_attempts:
+                        self.error = e
+                        log.error("source %s: %d reconnect attempts failed; giving up", name, attempts)
+                        return False
+                    delay = min(delay * 2, pol.max_backoff_s)
+                    continue
+                self.reconnects += 1
+                self.stream_generation += 1
+                log.warning("source %s reconnected after %.1f s (%d attempts)", name,
+                            self.clock() - self.lost_since, attempts)
+                return True
+            return False
+        finally:
+            self.lost_s_total += self.clock() - self.lost_since
+            self.source_lost = False
 
     def take(self, timeout: float):
         """The newest frame not taken yet; None on timeout or when the source has ended

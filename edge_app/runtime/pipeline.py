@@ -23,10 +23,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional
 
-from edge_app.runtime.grabber import LatestFrameGrabber
+from edge_app.runtime.grabber import LatestFrameGrabber, ReconnectPolicy
 from edge_app.runtime.host import host_info, rss_mb
 from edge_app.runtime.outputs import close_outputs, open_outputs
 from edge_app.runtime.timing import LOOP_STAGES, RunTiming, Stopwatch
+from edge_app.sources.frame_check import FrameCheck
 from edge_app.types import Detections, FrameResult, TargetState
 
 log = logging.getLogger(__name__)
@@ -171,6 +172,8 @@ class Pipeline:
         self.source_error: Optional[str] = None
         self.grabber: Optional[LatestFrameGrabber] = None
         self.rss_start = rss_mb()
+        self.frame_check = FrameCheck(self.rt.adopt_size_after)
+        self._stream_generation = 0
 
     # ------------------------------------------------------------------ construction
 
@@ -257,7 +260,24 @@ class Pipeline:
                 "person_ids": [p["id"] for p in last.get("persons", []) if p.get("id") is not None],
                 "groups": len(last.get("groups", [])), "target": last.get("target"),
                 "providers": self.stages.providers(), "source": getattr(self.source, "name", ""),
+                "source_lost": self.source_lost, "source_reconnects": self._reconnects(),
+                "source_error": self._source_error_text(), "frame_errors": self.frame_errors,
+                "rejected_frames": dict(self.frame_check.rejected),
+                "depth_dropped": dict(self.frame_check.depth_dropped),
+                "output_errors": {o.name: o.errors for o in self.outputs if getattr(o, "errors", 0)},
                 "rss_mb": round(rss_mb(), 1)}
+
+    @property
+    def source_lost(self) -> bool:
+        return bool(self.grabber is not None and self.grabber.source_lost)
+
+    def _reconnects(self) -> int:
+        return 0 if self.grabber is None else self.grabber.reconnects
+
+    def _source_error_text(self) -> Optional[str]:
+        if self.source_error:
+            return self.source_error
+        return None if self.grabber is None else self.grabber.last_source_error
 
     # ------------------------------------------------------------------ one frame
 
@@ -306,7 +326,23 @@ class Pipeline:
         self.last_result = record
         self.sw.record("output", (time.perf_counter() - t0) * 1000.0)
 
+    def _admit(self, frame) -> bool:
+        """The frame check (sources/frame_check.py): a rejected frame is logged and counted."""
+        if self.grabber is not None and self.grabber.stream_generation != self._stream_generation:
+            self._stream_generation = self.grabber.stream_generation
+            self.frame_check.reset()   # reconnected: a new stream, any size and clock
+        why = self.frame_check.admit(frame)
+        if why is None:
+            return True
+        n = sum(self.frame_check.rejected.values())
+        if n <= 10 or n % 100 == 0:   # rate-limited: a broken camera must not flood the journal
+            log.warning("%s: frame %s rejected (%s); %d rejected so far",
+                        getattr(self.source, "name", "source"), getattr(frame, "index", "?"), why, n)
+        return False
+
     def _process(self, frame, capture_ms: float, capture_is_work: bool) -> None:
+        if not self._admit(frame):
+            return
         self.sw.start_frame()
         self.sw.record("capture", capture_ms)
         t0 = time.perf_counter()
@@ -343,6 +379,13 @@ class Pipeline:
                 return None
             self._serve_requests()
             self._housekeeping()
+            if self.grabber.source_lost:
+                # the loop is healthy and the grabber is reconnecting (bounded by
+                # reconnect_max_attempts): keep systemd's watchdog fed, status says source lost
+                if self.watchdog is not None:
+                    self.watchdog.frame_published()
+                waited_since = time.monotonic()
+                continue
             if not warned and time.monotonic() - waited_since > self.rt.stall_warn_s:
                 log.warning("%s: no frame for %.1f s", getattr(self.source, "name", "source"),
                             time.monotonic() - waited_since)
@@ -371,7 +414,8 @@ class Pipeline:
 
     def _status_text(self) -> str:
         tgt = (self.last_result or {}).get("target") or {}
-        return (f"{self.timing.achieved_hz:.1f} Hz on {'+'.join(self.stages.providers()) or '?'}, "
+        lost = "SOURCE LOST (reconnecting), " if self.source_lost else ""
+        return (lost + f"{self.timing.achieved_hz:.1f} Hz on {'+'.join(self.stages.providers()) or '?'}, "
                 f"frame {self.timing.frames}, misses {self.timing.deadline_misses}, "
                 f"target {tgt.get('state', 'none')}")
 
@@ -391,7 +435,9 @@ class Pipeline:
         paced = self.realtime or self.rt.pace_ordered
         if self.realtime:
             pace = None if self.source.is_live else self.source.fps
-            self.grabber = LatestFrameGrabber(self.source, pace_fps=pace).start()
+            policy = ReconnectPolicy(self.rt.reconnect_backoff_s, self.rt.reconnect_max_backoff_s,
+                                     self.rt.reconnect_max_attempts)
+            self.grabber = LatestFrameGrabber(self.source, pace_fps=pace, reconnect=policy).start()
         self._last_log = self._last_status = time.monotonic()
         warm_left = req.warmup_frames
         self._running = True
@@ -486,6 +532,10 @@ class Pipeline:
                        "skipped": int(getattr(self.source, "skipped", 0))},
             "frame_errors": self.frame_errors,
             "source_error": self.source_error,
+            "rejected_frames": dict(self.frame_check.rejected),
+            "depth_dropped": dict(self.frame_check.depth_dropped),
+            "source_reconnects": self._reconnects(),
+            "source_lost_s": round(0.0 if self.grabber is None else self.grabber.lost_s_total, 3),
             "stages_missing": self.stages.missing,
             # how far the workers trail the loop: re-ID result age, pending training samples,
             # and the deepest output queue (frames)

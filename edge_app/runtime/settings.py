@@ -31,6 +31,13 @@ class RuntimeSettings:
     status_every_s: float = param(5.0, "period of the systemd STATUS= line", min=0.1)
     max_consecutive_errors: int = param(10, "a frame whose processing raises is logged, counted and "
                                         "skipped; this many in a row end the run", min=1)
+    reconnect_backoff_s: float = param(0.5, "a live source that failed is reopened after this wait; "
+                                       "the wait doubles after each failed attempt", min=0.0)
+    reconnect_max_backoff_s: float = param(10.0, "upper bound of the reconnect wait", min=0.0)
+    reconnect_max_attempts: int = param(0, "reopen attempts per loss before the run ends "
+                                        "(0 = keep trying; status reports source_lost meanwhile)", min=0)
+    adopt_size_after: int = param(25, "frames of another size than the stream's are rejected; this "
+                                  "many in a row make it the stream's size (a real mode change)", min=1)
     control_endpoint: str = param("tcp://127.0.0.1:5561", "ZeroMQ REP control socket of "
                                   "`edge-app serve` (set/clear target, status, timing); '' = off")
     control_in_run: bool = param(False, "also open the control socket in `edge-app run`")
