@@ -26,6 +26,7 @@ sys.path.insert(0, str(ROOT))
 
 from edge_app.config import load_config  # noqa: E402
 from edge_app.eval import scenes as sc  # noqa: E402
+from edge_app.runtime.pipeline import run_pipeline  # noqa: E402
 from edge_app.eval.sprites import load_or_build_bank  # noqa: E402
 from edge_app.tracking.mot_io import read_mot  # noqa: E402
 
@@ -134,7 +135,8 @@ def main(argv=None) -> int:
             make_s = time.time() - t0
             for tracker in args.trackers:
                 t0 = time.time()
-                fig = sc.eval_scene(str(d), cfg, tracker=tracker, out_dir=str(d / f"run-{tracker}"))
+                fig = sc.eval_scene(str(d), cfg, tracker=tracker, out_dir=str(d / f"run-{tracker}"),
+                                   runner=run_pipeline)
                 fig["wall_s"] = round(time.time() - t0, 1)
                 rows.append(fig)
                 print(sc.format_scene_table(fig).splitlines()[-1], f"({fig['wall_s']} s)", flush=True)

@@ -224,6 +224,10 @@ runtime:
   watchdog_fraction: 0.5  # ping WATCHDOG=1 at this fraction of WatchdogSec [source: sd_watchdog_enabled(3): half]
   status_every_s: 5.0  # period of the systemd STATUS= line
   max_consecutive_errors: 10  # a frame whose processing raises is logged, counted and skipped; this many in a row end the run
+  reconnect_backoff_s: 0.5  # a live source that failed is reopened after this wait; the wait doubles after each failed attempt
+  reconnect_max_backoff_s: 10.0  # upper bound of the reconnect wait
+  reconnect_max_attempts: 0  # reopen attempts per loss before the run ends (0 = keep trying; status reports source_lost meanwhile)
+  adopt_size_after: 25  # frames of another size than the stream's are rejected; this many in a row make it the stream's size (a real mode change)
   control_endpoint: tcp://127.0.0.1:5561  # ZeroMQ REP control socket of `edge-app serve` (set/clear target, status, timing); '' = off
   control_in_run: false  # also open the control socket in `edge-app run`
   control_reply_timeout_s: 2.0  # a set/clear target command waits this long for the main loop to apply it
@@ -274,3 +278,54 @@ eval:
     false_positives_per_frame: 0.2  # mean false detections per frame (Poisson) [source: ours]
     depth_noise_per_m2: 0.002  # depth noise std = this x depth^2 (m) [source: ours (stereo depth error grows with depth^2)]
     seed: 0  # random seed; each scene mixes in a hash of its name [source: ours]
+  # benchmark scenes and their sprite bank
+  scenes:
+    image_width: 640  # rendered image width (px) [source: issue 7 (640x480)]
+    image_height: 480  # rendered image height (px) [source: issue 7 (640x480)]
+    focal_px: 460.0  # focal length fx = fy (px) [source: RealSense D435 colour, 69 deg HFOV at 640 px (as eval.sim)]
+    camera_height_m: 1.2  # camera height above the ground [source: data README (robot camera 1.2 m high)]
+    pitch_deg: 0.0  # camera pitch, positive looks down [source: data README (level camera)]
+    follow_distance_m: 1.4  # 'following' camera: distance behind the target [source: OCBP paper (robot follows at 1.4 m)]
+    heading_smoothing: 0.3  # 'following' camera: weight of the newest walking direction in the camera heading (exponential smoothing per frame) [source: ours]
+    still_start_distance_m: 2.5  # 'still' camera: distance to the target at the first frame (it is then the person nearest the image centre, which is how the pipeline selects it) [source: ours]
+    still_angle_deg: 42.0  # 'still' camera: angle between its view and the target's walking direction (0 = the target walks straight away; ~42 keeps it in view longest at 69 deg HFOV) [source: ours]
+    render_hz: 5.0  # rendered frames per second (trajectories interpolated linearly between the 0.4 s annotations) [source: main loop rate (5 Hz)]
+    window_frames: 80  # rendered frames per scene [source: ours]
+    min_target_s: 8.0  # the target must be annotated for at least this long in the window [source: ours]
+    person_height_m: 1.7  # height of a person (the sprite's foreground is scaled to it) [source: data README (1.7 m x 0.5 m people)]
+    person_width_m: 0.5  # nominal person width (selection of who is in view) [source: data README (1.7 m x 0.5 m people)]
+    near_clip_m: 0.3  # people closer than this (depth) are not drawn [source: ours]
+    min_visible: 0.5  # a person is in the ground truth when at least this share of its foreground is unoccluded and inside the image [source: MOT17 (visibility < 0.5 counts as hard)]
+    min_box_height_px: 40.0  # people whose rendered box is lower are left out of the ground truth [source: REGROUP code (min_detection_height 40)]
+    target_crossings: 2  # distractors walking between camera and target (walkers are added when the trajectories hold fewer natural crossings) [source: issue 7 (at least twice per scene)]
+    first_crossing_s: 6.0  # no crossing before this time (the target model trains first) [source: ours]
+    crossing_depth_fraction: 0.55  # a crossing distractor passes at this fraction of the camera-target distance [source: ours]
+    crossing_speed_mps: 1.3  # walking speed of a crossing distractor [source: typical walking speed]
+    crossing_length_m: 8.0  # length of a crossing distractor's straight walk [source: ours]
+    look_alike_distractors: 2  # other people (nearest the target) dressed as the ccf negatives, besides the crossing walkers [source: ours]
+    group_shared_style: 0.5  # probability that all members of a group wear one clothing style (one sprite identity) [source: ours]
+    sprite_change_frames: 5  # frames between switches to the next crop of a sprite identity [source: ours]
+    background_still: vtest  # background of 'still' scenes: vtest.avi's empty plate (median of frames) or a rendered floor [source: issue 7]
+    background_following: floor  # background of 'following' scenes (a floor moves with the camera; a flat plate would not) [source: issue 7]
+    floor_tile_m: 0.6  # floor tile size [source: ours]
+    max_depth_m: 10.0  # synthetic depth beyond this (and above the horizon) reads as no reading (0) [source: RealSense D435 usable range ~10 m]
+    jpeg_quality: 90  # JPEG quality of the colour stream in scene.mcap [source: edge_app.sources.recording default]
+    write_video: false  # also write video.mp4 (colour only) [source: ours]
+    bank_dir: sprites  # sprite bank folder, relative to export.cache_dir [source: ours]
+    bank_imgsz: 1280  # detector input size used to cut people out of vtest.avi [source: issue 7 (detected at high resolution)]
+    bank_models_dir: models-1280  # where the high-resolution detector is exported (relative to export.cache_dir) [source: ours]
+    bank_frame_step: 5  # vtest.avi frames between detections for the bank [source: ours]
+    bank_min_score: 0.75  # a crop is kept only above this detector score [source: ours]
+    bank_min_height_px: 90.0  # a crop is kept only when at least this tall [source: ours]
+    bank_border_px: 6.0  # a crop closer than this to the image border is truncated: dropped [source: ours]
+    bank_clearance: 0.15  # a crop is dropped when another box, grown by this fraction of its size, overlaps it [source: ours]
+    bank_image_max_overlap: 0.4  # bus.jpg / zidane.jpg: share of a (grown) box another box may cover (people there stand close; vtest crops allow none) [source: ours]
+    bank_keypoint_conf: 0.5  # keypoint confidence that counts as seen [source: ours]
+    bank_min_keypoints: 11  # a crop needs at least this many seen keypoints [source: ours]
+    bank_crops_per_person: 6  # crops kept per tracked vtest person (spread over its track) [source: ours]
+    bank_min_track_crops: 3  # vtest tracks with fewer clean crops are dropped [source: ours]
+    bank_max_people: 40  # vtest people kept in the bank [source: ours]
+    grabcut_iterations: 5  # OpenCV GrabCut iterations per crop [source: OpenCV grabCut sample]
+    grabcut_pad: 0.12  # background margin around a box given to GrabCut (fraction of size) [source: ours]
+    min_mask_fill: 0.25  # a mask covering less than this share of its box is a failed cut (the crop is dropped) [source: ours]
+    plate_frames: 60  # vtest.avi frames whose median is the empty background plate [source: ours]

@@ -127,16 +127,26 @@ def cmd_eval(args) -> int:
         _print_json_or_table(figures, format_target_table(figures), args.json)
     elif args.what == "scenes":
         from edge_app.eval.scenes import eval_scene, format_scene_table
+        from edge_app.runtime.pipeline import run_pipeline
 
-        figures = eval_scene(args.scene, cfg, tracker=args.tracker)
+        figures = eval_scene(args.scene, cfg, tracker=args.tracker, runner=run_pipeline)
         _print_json_or_table(figures, format_scene_table(figures), args.json)
     return 0
 
 
 def cmd_scenes(args) -> int:
+    cfg = _config(args)
+    if args.scenes_cmd == "sprites":
+        from edge_app.eval.scenes import scenes_settings
+        from edge_app.eval.sprites import bank_folder, load_or_build_bank
+
+        s = scenes_settings(cfg)
+        bank = load_or_build_bank(cfg, s, args.ccf, include_vtest=not args.small, rebuild=args.rebuild)
+        print(json.dumps({"folder": str(bank_folder(cfg, s, not args.small)),
+                          "identities": {k: len(v) for k, v in bank.identities.items()}}, indent=2))
+        return 0
     from edge_app.eval.scenes import make_scene
 
-    cfg = _config(args)
     info = make_scene(args.from_dir, args.camera, args.seed, args.out, cfg)
     print(json.dumps(info, indent=2))
     return 0
@@ -234,6 +244,11 @@ def build_parser() -> argparse.ArgumentParser:
     mk.add_argument("--camera", default="still", choices=["still", "following"])
     mk.add_argument("--seed", type=int, default=0)
     mk.add_argument("--out", required=True)
+    spb = scs.add_parser("sprites", help="build the sprite bank for benchmark scenes (cached)")
+    add_config(spb)
+    spb.add_argument("--ccf", default="../shared/data/reid/ccf", help="folder of the ccf crops")
+    spb.add_argument("--small", action="store_true", help="ccf + bus/zidane only, no vtest.avi")
+    spb.add_argument("--rebuild", action="store_true")
     scn.set_defaults(func=cmd_scenes)
 
     cf = sub.add_parser("config", help="print the effective config, or the defaults as YAML")

@@ -18,7 +18,7 @@ import numpy as np
 from edge_app.inference.manifest import sha256_file
 from edge_app.reid import ocbp
 from edge_app.reid.parts import NUM_PARTS
-from export.reid_cnn import DESCRIPTOR_DIM, _io_spec, cached_entries, merge_manifest_entries, to_fp16
+from export.reid_cnn import _io_spec, cached_entries, embedder_spec, merge_manifest_entries, to_fp16
 
 log = logging.getLogger(__name__)
 
@@ -61,14 +61,19 @@ def build_torch_forward(names: list, in_dim: int, settings):
     return OCBPForward().eval()
 
 
-def export_ocbp(cfg, models_dir: Path, in_dim: int = DESCRIPTOR_DIM) -> list:
-    """Write ``models/ocbp.{fp32,fp16}.onnx``; return their manifest entries (cached)."""
+def export_ocbp(cfg, models_dir: Path, in_dim: int | None = None) -> list:
+    """Write ``models/ocbp.{fp32,fp16}.onnx``; return their manifest entries (cached).
+
+    ``in_dim`` (part embedding width) defaults to the feature-map channels of
+    ``export.embedder_arch``: the parts are pooled from that map."""
     import onnx
     import onnxruntime as ort
     import torch
 
     models_dir = Path(models_dir)
     models_dir.mkdir(parents=True, exist_ok=True)
+    if in_dim is None:
+        in_dim = embedder_spec(cfg.export.embedder_arch)["feature_map_channels"]
     s = cfg.reid.model
     meta = {"d_model": s.d_model, "layers": s.layers, "heads": s.heads, "ffn_mult": s.ffn_mult,
             "head_hidden": s.head_hidden, "in_dim": in_dim, "parts": NUM_PARTS, "opset": cfg.export.opset}

@@ -59,7 +59,7 @@ CROSSING_TAIL_S = 2.0      # frames kept after the target leaves the view; last 
 
 
 def scenes_settings(cfg) -> ScenesSettings:
-    return getattr(cfg.eval, "scenes", None) or ScenesSettings()
+    return cfg.eval.scenes
 
 
 # --------------------------------------------------------------------------- trajectories
@@ -781,9 +781,13 @@ def eval_config(cfg, scene: dict, tracker: Optional[str]):
 
 
 def eval_scene(scene_dir: str, cfg, tracker: Optional[str] = None, out_dir: Optional[str] = None,
-               frames_jsonl: Optional[str] = None) -> dict:
-    """Run the pipeline on a made scene and score it (see the module doc). ``frames_jsonl``
-    scores an existing run instead of running the pipeline."""
+               frames_jsonl: Optional[str] = None, runner=None) -> dict:
+    """Run the pipeline on a made scene and score it (see the module doc).
+
+    ``runner(cfg, source_uri, out_dir) -> summary`` runs the whole pipeline (the CLI and the
+    bench pass ``edge_app.runtime.pipeline.run_pipeline``: composing the pipeline is the
+    runtime's job, and eval never imports runtime). ``frames_jsonl`` scores an existing run
+    instead."""
     from edge_app.tracking.mot_io import MotTable, read_mot
     from edge_app.eval.mot import Sequence, score_sequences
 
@@ -791,11 +795,10 @@ def eval_scene(scene_dir: str, cfg, tracker: Optional[str] = None, out_dir: Opti
     run_cfg = eval_config(cfg, scene, tracker)
     name = run_cfg.tracking.tracker
     if frames_jsonl is None:
-        # The whole pipeline, as `edge-app run` runs it (composing it is runtime's job).
-        from edge_app.runtime.pipeline import run_pipeline
-
+        if runner is None:
+            raise ValueError("eval_scene needs runner= (the pipeline) or frames_jsonl= (a finished run)")
         out_dir = out_dir or os.path.join(scene_dir, f"run-{name}")
-        summary = run_pipeline(run_cfg, os.path.join(scene_dir, RECORDING), out_dir)
+        summary = runner(run_cfg, os.path.join(scene_dir, RECORDING), out_dir)
         frames_jsonl = os.path.join(out_dir, "frames.jsonl")
     else:
         summary = None

@@ -4,6 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from edge_app.config import param, section
+from edge_app.eval.scenes_settings import ScenesSettings
 
 
 @dataclass
@@ -54,3 +55,4 @@ class EvalSettings:
     target_success_px: float = param(50.0, "target centre within this many px counts as a success",
                                      min=0.0, source="OCBP paper")
     sim: SimSettings = section(SimSettings, "virtual robot camera over ETH/UCY trajectories")
+    scenes: ScenesSettings = section(ScenesSettings, "benchmark scenes and their sprite bank")

@@ -38,9 +38,20 @@ class Embedder:
         if "descriptor" not in names or "feature_map" not in names:
             raise ModelError(f"{self.entry.path}: outputs {names} lack 'descriptor'/'feature_map'; {REBUILD_HINT}")
         self.input_name = self.session.get_inputs()[0].name
-        self.dim = int(meta.get("descriptor_dim", 0)) or None
-        self.stride = int(meta.get("feature_map_stride", 32))
-        self.map_shape = (self.dim, self.height // self.stride, self.width // self.stride)
+        if not meta.get("descriptor_dim") or not meta.get("feature_map_stride"):
+            raise ModelError(f"{self.entry.path}: the manifest entry lacks descriptor_dim/feature_map_stride; "
+                             f"{REBUILD_HINT}")
+        self.dim = int(meta["descriptor_dim"])
+        self.stride = int(meta["feature_map_stride"])
+        # manifests older than OSNet support: MobileNetV2's map is as wide as its descriptor
+        self.channels = int(meta.get("feature_map_channels", self.dim))
+        self.map_shape = (self.channels, self.height // self.stride, self.width // self.stride)
+        shapes = {o.name: o.shape for o in self.session.get_outputs()}
+        for out, want in (("descriptor", (self.dim,)), ("feature_map", self.map_shape)):
+            got = tuple(shapes[out][1:])
+            if all(isinstance(g, int) for g in got) and got != tuple(want):
+                raise ModelError(f"{self.entry.path}: output {out} has shape [B, {', '.join(map(str, got))}] but "
+                                 f"the manifest says [B, {', '.join(map(str, want))}]; {REBUILD_HINT}")
 
     def crops(self, bgr: np.ndarray, boxes: np.ndarray) -> tuple:
         """Network input ``[M, 3, H, W]`` float32 RGB 0-255 for the usable boxes, and their row indices."""
@@ -75,8 +86,7 @@ class Embedder:
             desc_parts.append(d)
             if want_maps:
                 map_parts.append(m)
-        dim = self.dim or (desc_parts[0].shape[1] if desc_parts else 0)
-        desc = np.full((n, dim), np.nan, np.float32)
+        desc = np.full((n, self.dim), np.nan, np.float32)
         if rows.size:
             d = np.concatenate(desc_parts)
             norm = np.linalg.norm(d, axis=1, keepdims=True)

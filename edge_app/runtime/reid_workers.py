@@ -202,6 +202,11 @@ class TargetReID:
             if entry.meta.get(key) != getattr(m, key):
                 raise ValueError(f"{entry.path}: exported with {key}={entry.meta.get(key)} but reid.model.{key}="
                                  f"{getattr(m, key)}; re-run `edge-app export`")
+        # parts are pooled from the embedder's feature map: the graph must take that width
+        map_shape = getattr(self.embedder, "map_shape", None)
+        if map_shape is not None and entry.meta.get("in_dim") != map_shape[0]:
+            raise ValueError(f"{entry.path}: exported for {entry.meta.get('in_dim')}-d parts but the embedder's "
+                             f"feature map has {map_shape[0]} channels; re-run `edge-app export`")
         return OnnxScorer(sess)
 
     # ------------------------------------------------------------------ main loop side

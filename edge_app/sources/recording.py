@@ -25,7 +25,8 @@ DEPTH_UNIT_M = 0.001  # depth stored as uint16 millimetres
 
 
 class FrameRecorder:
-    """Writes frames to an MCAP file; ``flush_every_s`` bounds what a crash can lose."""
+    """Writes frames to an MCAP file; ``flush()`` (the runtime calls it every
+    ``outputs.flush_every_s``) bounds what a crash can lose."""
 
     def __init__(self, path: str | Path, jpeg_quality: int = 90, chunk_bytes: int = 1 << 20):
         from mcap.writer import Writer
@@ -61,6 +62,11 @@ class FrameRecorder:
         self._writer.add_message(self._ch[INFO], log_time=ns, publish_time=ns, sequence=seq,
                                  data=json.dumps(info).encode())
         self.frames += 1
+
+    def flush(self) -> None:
+        """Write the chunk in progress (a crash then loses nothing written before)."""
+        if not self._closed:
+            self._writer.flush()
 
     def close(self) -> None:
         if not self._closed:

@@ -38,7 +38,7 @@ def open_outputs(settings, out_dir: Optional[str], fps: float, save_video: bool 
                 opened.append(McapResults(out / "results.mcap", settings.mcap_ros2,
                                           settings.mcap_thumbnails, settings.thumbnail_width,
                                           settings.thumbnail_jpeg_quality, settings.mcap_chunk_kb, q,
-                                          metadata))
+                                          metadata, settings.flush_every_s))
             if save_video or settings.save_video:
                 from edge_app.runtime.outputs.video import VideoOutput
 
@@ -51,7 +51,7 @@ def open_outputs(settings, out_dir: Optional[str], fps: float, save_video: bool 
         if record_path:
             from edge_app.runtime.outputs.raw_recording import RawFrameRecording
 
-            opened.append(RawFrameRecording(record_path, q))
+            opened.append(RawFrameRecording(record_path, q, settings.flush_every_s))
     except Exception:
         close_outputs(opened, 2.0)
         raise

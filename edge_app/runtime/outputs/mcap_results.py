@@ -10,17 +10,25 @@ Two encodings, both open in Foxglove:
   ``/edge_app/thumbnail/compressed`` sensor_msgs/msg/CompressedImage.
 Log times are the frames' own times (``t``), so the recording replays on the source clock.
 ``close`` finishes the file (summary + index); a file cut short by a crash still reads
-with a streaming reader up to its last complete chunk.
+with a streaming reader (``read_results(path, partial=True)``) up to its last complete
+chunk; the chunk in progress is written every ``flush_every_s``, so a crash loses at most
+that much. A failed write (disk full) cuts the file back to its last complete chunk and
+stops that recording (counted, the loop goes on); a file removed under the running output
+is started again at the next flush.
 """
 from __future__ import annotations
 
 import base64
 import json
+import logging
+import os
 from pathlib import Path
 
 import cv2
 
 from edge_app.runtime.outputs.base import ThreadedOutput
+
+log = logging.getLogger(__name__)
 
 FRAME_TOPIC = "/edge_app/frame"
 THUMB_TOPIC_JSON = "/edge_app/thumbnail"
@@ -107,9 +115,7 @@ class McapResults(ThreadedOutput):
 
     def __init__(self, path: str | Path, ros2: bool = False, thumbnails: bool = False,
                  thumbnail_width: int = 320, jpeg_quality: int = 70, chunk_kb: int = 1024,
-                 queue_size: int = 64, metadata: dict | None = None):
-        from mcap.writer import CompressionType
-
+                 queue_size: int = 64, metadata: dict | None = None, flush_every_s: float = 1.0):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.ros2 = ros2
@@ -117,32 +123,94 @@ class McapResults(ThreadedOutput):
         self.wants_image = thumbnails
         self.thumbnail_width = thumbnail_width
         self.jpeg_quality = jpeg_quality
+        self.chunk = int(chunk_kb) * 1024
+        self.metadata = metadata
+        self.reopened = 0
+        self.failed: str | None = None   # a write failed (disk full): the file ends at its last flush
+        self._open()
+        super().__init__(queue_size, flush_every_s)
+
+    def _open(self) -> None:
+        from mcap.writer import CompressionType
+
         self._fh = open(self.path, "wb")
-        chunk = int(chunk_kb) * 1024
-        if ros2:
+        self._ino = os.fstat(self._fh.fileno()).st_ino
+        chunk = self.chunk
+        if self.ros2:
             from mcap_ros2.writer import Writer as Ros2Writer
 
             self._w = Ros2Writer(self._fh, chunk_size=chunk, compression=CompressionType.ZSTD)
+            self._mcap = self._w._writer   # the underlying mcap Writer (for flush)
             self._schemas = {name: self._w.register_msgdef(name, text) for name, text in ROS2_MSGDEFS.items()}
         else:
             from mcap.writer import Writer
 
-            self._w = Writer(self._fh, chunk_size=chunk, compression=CompressionType.ZSTD)
+            self._w = self._mcap = Writer(self._fh, chunk_size=chunk, compression=CompressionType.ZSTD)
             self._w.start(profile="", library="edge_app")
             frame_schema = self._w.register_schema("edge_app.FrameResult", "jsonschema",
                                                    json.dumps(FRAME_JSON_SCHEMA).encode())
             self._frame_channel = self._w.register_channel(FRAME_TOPIC, "json", frame_schema)
-            if thumbnails:
+            if self.thumbnails:
                 thumb_schema = self._w.register_schema(
                     "foxglove.CompressedImage", "jsonschema",
                     json.dumps(FOXGLOVE_COMPRESSED_IMAGE_SCHEMA).encode())
                 self._thumb_channel = self._w.register_channel(THUMB_TOPIC_JSON, "json", thumb_schema)
-        if metadata:
-            self._w.add_metadata("edge_app", {str(k): str(v) for k, v in metadata.items()})
+        if self.metadata:
+            self._w.add_metadata("edge_app", {str(k): str(v) for k, v in self.metadata.items()})
         self._seq = 0
-        super().__init__(queue_size, 0.0)
+        self._mcap.flush()
+        self._good = self._fh.tell()   # end of the last complete chunk on disk
+
+    def _flush(self) -> None:
+        """End the chunk in progress and write it: a crash loses at most one flush period."""
+        if self.failed:
+            return
+        if self._removed():
+            log.warning("%s: removed while writing; starting it again", self.path)
+            self._abandon()
+            self._open()
+            self.reopened += 1
+            return
+        try:
+            self._mcap.flush()
+            self._good = self._fh.tell()
+        except OSError as e:
+            self._fail(e)
+            raise
+
+    def _removed(self) -> bool:
+        try:
+            return os.stat(self.path).st_ino != self._ino
+        except FileNotFoundError:
+            return True
+
+    def _fail(self, e: BaseException) -> None:
+        """Cut the file back to its last complete chunk and stop writing it."""
+        self.failed = f"{type(e).__name__}: {e}"
+        log.error("%s: write failed (%s); the recording ends at its last flush", self.path, e)
+        try:
+            os.ftruncate(self._fh.fileno(), self._good)
+        except OSError:
+            pass
+        self._abandon()
+
+    def _abandon(self) -> None:
+        fd = self._fh.detach().detach()  # drop Python's buffer: it holds a partial chunk
+        try:
+            fd.close()
+        except OSError:
+            pass
 
     def _write(self, record: dict, image) -> None:
+        if self.failed:
+            raise OSError(f"{self.path}: not writing after an earlier failure ({self.failed})")
+        try:
+            self._write_messages(record, image)
+        except OSError as e:
+            self._fail(e)
+            raise
+
+    def _write_messages(self, record: dict, image) -> None:
         ns, sec, nsec = _stamp(record.get("t", 0.0))
         self._seq += 1
         body = json.dumps(record, separators=(",", ":"), allow_nan=False)
@@ -180,14 +248,24 @@ class McapResults(ThreadedOutput):
                                   log_time=ns, publish_time=ns, sequence=self._seq)
 
     def _close(self) -> None:
+        if self.failed:
+            return
         try:
             self._w.finish()
-        finally:
-            self._fh.close()
+        except OSError as e:
+            self._fail(e)
+            raise
+        self._fh.close()
+
+    def stats(self) -> dict:
+        return dict(super().stats(), reopened=self.reopened, failed=self.failed)
 
 
-def read_results(path: str | Path) -> list:
-    """The frame records of a results MCAP (either encoding), in log-time order."""
+def read_results(path: str | Path, partial: bool = False) -> list:
+    """The frame records of a results MCAP (either encoding), in log-time order.
+    ``partial``: a file cut short (crash) is read front to back up to its last whole record."""
+    if partial:
+        return _read_partial(path)
     from mcap.reader import make_reader
 
     out = []
@@ -204,4 +282,35 @@ def read_results(path: str | Path) -> list:
 
                 dec = decoders[channel.id] = DecoderFactory().decoder_for(channel.message_encoding, schema)
             out.append(json.loads(dec(message.data).data))
+    return out
+
+
+def _read_partial(path) -> list:
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    out, schemas, channels, decoders = [], {}, {}, {}
+    with open(path, "rb") as fh:
+        try:
+            for rec in StreamReader(fh, skip_magic=False).records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message):
+                    ch = channels.get(rec.channel_id)
+                    if ch is None or ch.topic != FRAME_TOPIC:
+                        continue
+                    if ch.message_encoding == "json":
+                        out.append(json.loads(rec.data))
+                        continue
+                    dec = decoders.get(ch.id)
+                    if dec is None:
+                        from mcap_ros2.decoder import DecoderFactory
+
+                        dec = decoders[ch.id] = DecoderFactory().decoder_for(ch.message_encoding,
+                                                                             schemas.get(ch.schema_id))
+                    out.append(json.loads(dec(rec.data).data))
+        except Exception:  # noqa: BLE001 - the truncated tail: everything before it is kept
+            pass
     return out

@@ -12,12 +12,15 @@ class RawFrameRecording(ThreadedOutput):
     wants_image = True
     wants_frame = True  # the pipeline passes the whole Frame, not just its BGR image
 
-    def __init__(self, path: str, queue_size: int = 64):
+    def __init__(self, path: str, queue_size: int = 64, flush_every_s: float = 1.0):
         from edge_app.sources.recording import FrameRecorder
 
         self.path = path
         self._rec = FrameRecorder(path)
-        super().__init__(queue_size, 0.0)
+        super().__init__(queue_size, flush_every_s)
+
+    def _flush(self) -> None:
+        self._rec.flush()   # the chunk in progress: a crash loses at most flush_every_s
 
     def _write(self, record: dict, frame) -> None:
         if frame is not None:
