@@ -34,8 +34,11 @@ data: setup
 test: models data
 	$(BIN)/python -m pytest -q
 
+DEMO_CONFIG := config/profiles/vtest-demo.yaml
+
 demo: models data
-	$(BIN)/edge-app run --source $(VTEST) --out out/demo --save-video
+	$(BIN)/edge-app export --config $(DEMO_CONFIG)
+	$(BIN)/edge-app run --config $(DEMO_CONFIG) --source $(VTEST) --out out/demo --save-video
 	@echo "frames.jsonl lines: $$(wc -l < out/demo/frames.jsonl)"
 
 config-defaults: setup

@@ -83,3 +83,9 @@ def test_int_accepted_for_float_and_empty_document(tmp_path):
     p = tmp_path / "empty.yaml"
     p.write_text("")
     assert load_config(p) == Config()
+
+
+@pytest.mark.parametrize("profile", sorted((ROOT / "config" / "profiles").glob("*.yaml")), ids=lambda p: p.stem)
+def test_profiles_load(profile):
+    cfg = load_config(profile)
+    assert cfg != Config()  # a profile changes something

@@ -21,7 +21,8 @@ from edge_app.reid.ocbp import OnlineTrainer, OnnxScorer  # noqa: E402
 from edge_app.reid.parts import NUM_PARTS, finite_sample, part_features  # noqa: E402
 from export.data import ultralytics_image  # noqa: E402
 from export.osnet import build_osnet, init_like_torchreid  # noqa: E402
-from export.reid_cnn import IMAGENET_MEAN, IMAGENET_STD, build_torch_model, load_checkpoint_state  # noqa: E402
+from export.reid_cnn import (IMAGENET_MEAN, IMAGENET_STD, build_torch_model, load_checkpoint_state,  # noqa: E402
+                             parity_crops)
 
 ARCH = "osnet_x0_25"
 NAME = "reid-osnet_x0_25"
@@ -30,17 +31,23 @@ BUS_PEOPLE = np.array([[50, 400, 245, 905], [220, 405, 345, 860], [665, 380, 810
                        [-30, 550, 70, 875]], np.float32)
 
 
-def random_osnet(seed: int):
+def random_osnet(seed: int, crops: np.ndarray):
+    """Seeded random OSNet whose BatchNorm statistics are measured on ``crops`` (as a trained
+    net's are on its data), with random BN gains: descriptors then vary with the person."""
     net = build_osnet(ARCH)
     init_like_torchreid(net, seed)
     gen = torch.Generator().manual_seed(seed + 1)
+    bns = [m for m in net.modules() if isinstance(m, (torch.nn.BatchNorm2d, torch.nn.BatchNorm1d))]
     with torch.no_grad():
-        for m in net.modules():
-            if isinstance(m, (torch.nn.BatchNorm2d, torch.nn.BatchNorm1d)):
-                m.running_mean.normal_(0.0, 0.1, generator=gen)
-                m.running_var.uniform_(0.5, 2.0, generator=gen)
-                m.weight.uniform_(0.5, 1.5, generator=gen)
-                m.bias.normal_(0.0, 0.1, generator=gen)
+        for m in bns:
+            m.weight.uniform_(0.5, 1.5, generator=gen)
+            m.bias.normal_(0.0, 0.1, generator=gen)
+            m.reset_running_stats()
+            m.momentum = None          # cumulative average over the calibration pass
+        net.train()
+        reference(net, crops)
+    for m in bns:
+        m.momentum = 0.1
     return net.eval()
 
 
@@ -79,7 +86,7 @@ def setup(tmp_path_factory):
     from export.run import run_export
 
     tmp = tmp_path_factory.mktemp("osnet")
-    net = random_osnet(seed=3)
+    net = random_osnet(3, parity_crops(load_config(), 256, 128))
     ckpt = tmp / "osnet_x0_25_market.pth.tar"
     save_torchreid_style(net, ckpt)
     cfg = load_config(config_file(ckpt, tmp / "models"))
@@ -127,7 +134,7 @@ def test_fp32_matches_torch_on_real_crops(setup, embedder, bus):
     np.testing.assert_allclose(maps, ref_map, rtol=1e-3, atol=1e-4 * np.abs(ref_map).max())
     np.testing.assert_allclose(np.linalg.norm(desc, axis=1), 1.0, atol=1e-5)
     # different people give different descriptors even from random weights
-    assert cosdist(desc[:1].repeat(3, 0), desc[1:]).min() > 1e-3
+    assert cosdist(desc[:1].repeat(3, 0), desc[1:]).min() > 0.02
 
 
 def test_fp16_close_to_fp32(setup, embedder, bus):
