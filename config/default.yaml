@@ -231,6 +231,12 @@ runtime:
   control_endpoint: tcp://127.0.0.1:5561  # ZeroMQ REP control socket of `edge-app serve` (set/clear target, status, timing); '' = off
   control_in_run: false  # also open the control socket in `edge-app run`
   control_reply_timeout_s: 2.0  # a set/clear target command waits this long for the main loop to apply it
+  # the robot pose input (map frame)
+  pose:
+    source: frame  # robot pose for the target's map position: 'frame' = the pose recorded with each frame (identity when none), 'zmq' = a ZeroMQ topic, 'none' = identity (map = robot frame)
+    zmq_endpoint: tcp://127.0.0.1:5562  # SUB endpoint of the pose publisher (connect)
+    zmq_topic: pose  # topic of the pose messages ('<topic> <json>')
+    max_age_s: 0.5  # a pose older than this is not used
 # what each run writes or publishes
 outputs:
   jsonl: true  # write DIR/frames.jsonl

@@ -60,6 +60,7 @@ class Frame:
     depth: Optional[np.ndarray] = None
     intrinsics: Optional[Intrinsics] = None
     t_capture: float = 0.0  # time.monotonic() when the frame was grabbed (latency)
+    robot_pose: Optional[dict] = None  # T_map_robot message recorded with the frame, if any
 
 
 @dataclass

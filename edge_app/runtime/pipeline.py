@@ -26,6 +26,7 @@ from typing import Any, Callable, Optional
 from edge_app.runtime.grabber import LatestFrameGrabber, ReconnectPolicy
 from edge_app.runtime.host import host_info, rss_mb
 from edge_app.runtime.outputs import close_outputs, open_outputs
+from edge_app.runtime.pose_input import open_pose_input, robot_pose_for
 from edge_app.runtime.timing import LOOP_STAGES, RunTiming, Stopwatch
 from edge_app.sources.frame_check import FrameCheck
 from edge_app.types import Detections, FrameResult, TargetState
@@ -94,7 +95,7 @@ class ManualTarget:
                              f"(current ids: {sorted(self._ids) or 'none'})")
         self.target_id = track_id
 
-    def update(self, frame, tracks, feature_maps=None) -> TargetState:
+    def update(self, frame, tracks, feature_maps=None, robot_pose=None) -> TargetState:
         self._ids = [t.id for t in tracks or []]
         if self.target_id is None:
             return TargetState()
@@ -172,6 +173,7 @@ class Pipeline:
         self.source_error: Optional[str] = None
         self.grabber: Optional[LatestFrameGrabber] = None
         self.rss_start = rss_mb()
+        self.pose_input = open_pose_input(self.rt.pose)
         self.frame_check = FrameCheck(self.rt.adopt_size_after)
         self._stream_generation = 0
 
@@ -306,7 +308,10 @@ class Pipeline:
         target = TargetState()
         if st.target is not None and tracks is not None:
             with sw("target"):
-                target = st.target.update(frame, tracks, feature_maps=maps)
+                pose = None
+                if self.rt.pose.source != "none":
+                    pose = robot_pose_for(frame, self.pose_input)
+                target = st.target.update(frame, tracks, feature_maps=maps, robot_pose=pose)
         return FrameResult(frame=frame.index, t=frame.t, detections=det, tracks=tracks,
                            groups=groups, person_group=person_group, crowded=crowded,
                            target=target)
@@ -507,6 +512,8 @@ class Pipeline:
                 w.update(target.stats() or {})
             except Exception as e:  # noqa: BLE001
                 w["stats_error"] = str(e)
+        if self.pose_input is not None:
+            w["pose_input"] = self.pose_input.stats()
         out_lag = max((o.lag for o in self.outputs), default=0)
         w["output_queue_lag"] = out_lag
         return w
@@ -561,6 +568,8 @@ class Pipeline:
         timeout = self.rt.worker_join_timeout_s
         if self.control is not None:
             self.control.close(timeout)
+        if self.pose_input is not None:
+            self.pose_input.close()
         if self.grabber is not None and not self.grabber.close(timeout):
             log.warning("%s: a read is still blocked after %.1f s; closing the source anyway",
                         getattr(self.source, "name", "source"), timeout)

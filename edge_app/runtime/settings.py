@@ -4,7 +4,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Union
 
-from edge_app.config import ConfigError, param
+from edge_app.config import ConfigError, param, section
+
+
+@dataclass
+class PoseInputSettings:
+    source: str = param("frame", "robot pose for the target's map position: 'frame' = the pose "
+                        "recorded with each frame (identity when none), 'zmq' = a ZeroMQ topic, "
+                        "'none' = identity (map = robot frame)", choices=["frame", "zmq", "none"])
+    zmq_endpoint: str = param("tcp://127.0.0.1:5562", "SUB endpoint of the pose publisher (connect)")
+    zmq_topic: str = param("pose", "topic of the pose messages ('<topic> <json>')")
+    max_age_s: float = param(0.5, "a pose older than this is not used", min=0.0)
 
 
 @dataclass
@@ -43,6 +53,7 @@ class RuntimeSettings:
     control_in_run: bool = param(False, "also open the control socket in `edge-app run`")
     control_reply_timeout_s: float = param(2.0, "a set/clear target command waits this long for the "
                                            "main loop to apply it", min=0.01)
+    pose: PoseInputSettings = section(PoseInputSettings, "the robot pose input (map frame)")
 
 
 @dataclass

@@ -20,6 +20,7 @@ from edge_app.sources.settings import SourceSettings
 from edge_app.types import Frame, Intrinsics
 
 COLOR, DEPTH, INFO = "/camera/color", "/camera/depth", "/camera/info"
+POSE = "/robot/pose"  # JSON pose message (reid.geometry.pose_from_message), optional
 PROFILE = "edge_app.frames.v1"
 DEPTH_UNIT_M = 0.001  # depth stored as uint16 millimetres
 
@@ -40,6 +41,7 @@ class FrameRecorder:
             COLOR: self._writer.register_channel(COLOR, "jpeg", 0),
             DEPTH: self._writer.register_channel(DEPTH, "png16", 0),
             INFO: self._writer.register_channel(INFO, "json", 0),
+            POSE: self._writer.register_channel(POSE, "json", 0),
         }
         self.quality = int(jpeg_quality)
         self.frames = 0
@@ -57,7 +59,11 @@ class FrameRecorder:
             mm = np.clip(np.round(d), 0, 65535).astype(np.uint16)
             ok, png = cv2.imencode(".png", mm)
             self._writer.add_message(self._ch[DEPTH], log_time=ns, publish_time=ns, sequence=seq, data=png.tobytes())
+        if frame.robot_pose is not None:
+            self._writer.add_message(self._ch[POSE], log_time=ns, publish_time=ns, sequence=seq,
+                                     data=json.dumps(frame.robot_pose).encode())
         info = {"index": seq, "t": frame.t, "depth_scale": DEPTH_UNIT_M, "has_depth": frame.depth is not None,
+                "has_pose": frame.robot_pose is not None,
                 "intrinsics": None if frame.intrinsics is None else frame.intrinsics.to_dict()}
         self._writer.add_message(self._ch[INFO], log_time=ns, publish_time=ns, sequence=seq,
                                  data=json.dumps(info).encode())
@@ -130,7 +136,7 @@ class RecordingSource(FrameSource):
                 message = record
                 if INFO in parts and COLOR in parts:
                     info = json.loads(parts[INFO])
-                    if not info.get("has_depth") or DEPTH in parts:
+                    if (not info.get("has_depth") or DEPTH in parts) and (not info.get("has_pose") or POSE in parts):
                         return self._pending.pop(message.sequence)
         except Exception as e:  # noqa: BLE001 - a truncated file ends the replay where it breaks
             import logging
@@ -174,8 +180,9 @@ class RecordingSource(FrameSource):
                 self._t_first = t_rec
             if self._period is None:
                 self._t_last, self._index_last = t_rec, index
-            return Frame(index=index + self._index_offset, t=t_rec + self._t_offset, bgr=bgr, depth=depth, intrinsics=intr,
-                         t_capture=time.monotonic())
+            pose = json.loads(parts[POSE]) if POSE in parts else None
+            return Frame(index=index + self._index_offset, t=t_rec + self._t_offset, bgr=bgr, depth=depth,
+                         intrinsics=intr, t_capture=time.monotonic(), robot_pose=pose)
 
     def close(self) -> None:
         self._file.close()
