@@ -66,7 +66,8 @@ class ExportSettings:
         "sha256 of the re-ID state dict")
     embedder_checkpoint: str = param("", "optional local torchreid-style checkpoint to export instead "
                                      "(see README 'Your own re-ID model')")
-    embedder_arch: str = param("mobilenetv2", "architecture of embedder_checkpoint",
+    embedder_arch: str = param("mobilenetv2", "architecture of embedder_checkpoint (osnet_* need a "
+                               "checkpoint; set embedder.model to a matching name too)",
                                choices=["mobilenetv2", "osnet_x0_25", "osnet_x1_0"])
     opset: int = param(17, "ONNX opset", min=13, max=21)
     fp16_max_box_dev_px: float = param(4.0, "export fails if FP16 boxes deviate more (pixels)", min=0.0,

@@ -237,3 +237,17 @@ def test_osnet_under_the_mobilenet_name_is_refused(setup):
     no_ckpt = load_config(overrides={"export": {"embedder_arch": ARCH}, "embedder": {"model": NAME}})
     with pytest.raises(ValueError, match="needs export.embedder_checkpoint"):
         build_torch_model(no_ckpt)
+
+
+def test_cli_export_reports_a_bad_checkpoint_without_traceback(setup, capsys):
+    from edge_app.cli import main
+
+    state = dict(setup.net.state_dict())
+    del state["fc.0.weight"]
+    bad = setup.tmp / "no_fc.pth.tar"
+    torch.save({"state_dict": state, "epoch": 1}, str(bad))
+    rc = main(["export", "--config", str(config_file(bad, setup.tmp / "cli_models")), "--only", "embedder"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "no_fc.pth.tar" in err and "missing ['fc.0.weight']" in err and "Traceback" not in err
+    assert not (setup.tmp / "cli_models" / f"{NAME}.fp32.onnx").exists()

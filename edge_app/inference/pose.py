@@ -11,7 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from edge_app.inference.session import create_session
+from edge_app.inference.session import FallbackSession
 from edge_app.inference.settings import DetectorSettings, InferenceSettings
 from edge_app.types import NUM_KEYPOINTS, Detections
 
@@ -108,13 +108,19 @@ class PoseDetector:
     def __init__(self, models_dir: str | Path, settings: DetectorSettings, inference: InferenceSettings):
         self.settings = settings
         self.decoder = PoseDecoder(settings)
-        self.session, self.info, self.entry = create_session(models_dir, settings.model, inference)
+        # a provider that fails at run time hands over to the next one (session.py)
+        self.session, _, self.entry = FallbackSession.create(models_dir, settings.model, inference)
         model_size = self.entry.meta.get("imgsz")
         if model_size is not None and int(model_size) != settings.imgsz:
             raise RuntimeError(
                 f"{self.entry.path}: exported at imgsz {model_size} but detector.imgsz is "
                 f"{settings.imgsz}; re-export with `edge-app export` after changing the config")
         self.input_name = self.session.get_inputs()[0].name
+
+    @property
+    def info(self):
+        """The current session's SessionInfo (it changes after a run-time provider fallback)."""
+        return self.session.info
 
     def preprocess(self, bgr: np.ndarray) -> tuple:
         return letterbox(bgr, self.settings.imgsz)

@@ -5,14 +5,16 @@ Which graph each provider runs (measured: FP16 ONNX is no faster on CPU, it only
 - CUDA: the FP16 graph (``keep_io_types``, so inputs and outputs stay float32);
 - CPU: the FP32 graph.
 A provider that fails to create the session or to run the warm-up is skipped and the next
-one is tried; the providers the session really uses are logged and returned.
+one is tried; the providers the session really uses are logged and returned. A provider
+that fails later, at run time (a GPU reset, a TensorRT engine gone bad), is left for the
+next one by :class:`FallbackSession`, which reports it in ``SessionInfo.runtime_fallbacks``.
 """
 from __future__ import annotations
 
 import logging
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -41,12 +43,13 @@ class SessionInfo:
     skipped: dict = field(default_factory=dict)   # provider -> why it was not used
     warmup_ms: float = 0.0
     input_shapes: dict = field(default_factory=dict)
+    runtime_fallbacks: list = field(default_factory=list)  # [{from, to, error}] after a run failed
 
     def to_json(self) -> dict:
         return {"model": self.model, "precision": self.precision, "path": self.path,
                 "providers": self.providers, "requested": self.requested,
                 "skipped": self.skipped, "warmup_ms": round(self.warmup_ms, 2),
-                "input_shapes": self.input_shapes}
+                "input_shapes": self.input_shapes, "runtime_fallbacks": self.runtime_fallbacks}
 
 
 def available_providers() -> list:
@@ -145,3 +148,51 @@ def create_session(models_dir: str | Path, name: str, settings: InferenceSetting
         log.info("%s: %s on %s (warm-up %.1f ms)", name, precision, "+".join(short), warm_ms)
         return sess, info, entry
     raise RuntimeError(f"{name}: no provider could run the model: " + "; ".join(errors))
+
+
+class FallbackSession:
+    """An onnxruntime session that survives its provider failing at run time.
+
+    ``run`` that raises on the current provider rebuilds the session (with warm-up) on the
+    configured providers after it, reports the move in ``info.runtime_fallbacks`` (and the
+    log), and runs the call again there. On the last provider the error is raised: the
+    caller skips that frame. Every other attribute is the current session's.
+    """
+
+    def __init__(self, models_dir, name: str, settings: InferenceSettings, session, info: SessionInfo,
+                 warmup: Optional[Callable] = None, manifest: Optional[dict] = None):
+        self.models_dir, self.name, self.settings = models_dir, name, settings
+        self.warmup, self.manifest = warmup, manifest
+        self.session, self.info = session, info
+
+    @classmethod
+    def create(cls, models_dir, name: str, settings: InferenceSettings,
+               warmup: Optional[Callable] = None, manifest: Optional[dict] = None) -> tuple:
+        """Like :func:`create_session`: ``(FallbackSession, SessionInfo, ModelEntry)``."""
+        sess, info, entry = create_session(models_dir, name, settings, warmup, manifest)
+        return cls(models_dir, name, settings, sess, info, warmup, manifest), info, entry
+
+    def run(self, output_names, feed, run_options=None):
+        try:
+            return self.session.run(output_names, feed, run_options)
+        except Exception as e:  # noqa: BLE001 - onnxruntime raises several kinds
+            current = self.info.providers[0] if self.info.providers else None
+            order = list(self.settings.providers)
+            rest = order[order.index(current) + 1:] if current in order else []
+            if not rest:
+                raise
+            log.error("%s: provider %s failed at run time (%s); moving to %s", self.name, current, e, rest)
+            session, info, _ = create_session(self.models_dir, self.name,
+                                              replace(self.settings, providers=rest), self.warmup,
+                                              self.manifest)
+            info.requested = list(self.info.requested)
+            info.skipped = dict(self.info.skipped, **info.skipped)
+            info.skipped[current] = f"failed at run time: {type(e).__name__}: {e}"
+            info.runtime_fallbacks = self.info.runtime_fallbacks + [
+                {"from": current, "to": info.providers[0] if info.providers else None,
+                 "error": f"{type(e).__name__}: {e}"}]
+            self.session, self.info = session, info
+            return self.session.run(output_names, feed, run_options)
+
+    def __getattr__(self, attr):
+        return getattr(self.session, attr)

@@ -90,14 +90,21 @@ class FaultySource(FrameSource):
         self._next_s = {i: (f.start_s if f.start_s is not None else f.every_s)
                         for i, f in enumerate(self.faults)}
         self._unplugged_until: Optional[float] = None
+        self._struck_at = -1
         self._held: Optional[Frame] = None   # out_of_order: the earlier frame, delivered next
         self._last: Optional[Frame] = None
+        # a file served as a live camera is read at its own rate, as a camera delivers
+        self._pace = 1.0 / self.fps if self.is_live and not inner.is_live and self.fps else None
+        self._next_read = clock()
 
     # ------------------------------------------------------------------ schedule
     def _strike(self) -> None:
         n, now = self.reads, self.clock() - self.t_start
+        fresh = n != self._struck_at   # a read-number schedule strikes once per read number
+        self._struck_at = n
         for i, f in enumerate(self.faults):
-            hit = (f.at is not None and n == f.at) or (f.every is not None and n > 0 and n % f.every == 0)
+            hit = fresh and ((f.at is not None and n == f.at) or
+                             (f.every is not None and n > 0 and n % f.every == 0))
             nxt = self._next_s[i]
             if nxt is not None and now >= nxt:
                 hit = True
@@ -128,6 +135,7 @@ class FaultySource(FrameSource):
         self._strike()
         if self._unplugged_until is not None:
             raise SourceError(f"{self.name}: device disconnected (injected)")
+        self._wait_for_slot()
         if self._last is not None and self._take(("repeat_timestamp",)):
             return self._deliver(replace(self._last), repeat=True)
         frame = self.inner.read()
@@ -141,6 +149,16 @@ class FaultySource(FrameSource):
                 self._held = frame
                 frame = later
         return self._deliver(frame)
+
+    def _wait_for_slot(self) -> None:
+        if self._pace is None:
+            return
+        self._next_read += self._pace
+        delay = self._next_read - self.clock()
+        if delay > 0:
+            time.sleep(delay)
+        else:
+            self._next_read = self.clock()
 
     def _deliver(self, frame: Frame, repeat: bool = False) -> Frame:
         if not repeat:
@@ -200,6 +218,7 @@ class FaultySource(FrameSource):
             if self.clock() < self._unplugged_until:
                 raise SourceError(f"{self.name}: device still disconnected (injected)")
             self._unplugged_until = None
+            self._next_read = self.clock()
             if getattr(self.inner, "is_live", False):
                 self.inner.reopen()
 

@@ -195,9 +195,9 @@ class McapResults(ThreadedOutput):
         self._abandon()
 
     def _abandon(self) -> None:
-        fd = self._fh.detach().detach()  # drop Python's buffer: it holds a partial chunk
+        raw = self._fh.detach()  # drop Python's buffer: it may hold a partial chunk
         try:
-            fd.close()
+            raw.close()
         except OSError:
             pass
 

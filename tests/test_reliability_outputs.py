@@ -1,0 +1,246 @@
+"""Reliability of the output side: a consumer that vanishes, a disk that fills up (a real
+kernel write failure via RLIMIT_FSIZE in a child process), a file removed under a running
+recorder, and SIGKILL at arbitrary moments: frames.jsonl, results.mcap and the raw MCAP
+recording stay readable up to their last flush (outputs.flush_every_s)."""
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zmq
+
+from edge_app.runtime.outputs.base import ThreadedOutput
+from edge_app.runtime.outputs.jsonl import JsonlOutput
+from edge_app.runtime.outputs.mcap_results import McapResults, read_results
+from edge_app.runtime.outputs.zmq_pub import ZmqPublisher
+from edge_app.runtime.pipeline import Pipeline, RunRequest
+from runtime_fakes import SyntheticSource, make_stages, sort_config
+
+ROOT = Path(__file__).resolve().parents[1]
+TESTS = Path(__file__).resolve().parent
+
+
+def record(i):
+    return {"schema": 1, "frame": i, "t": round(i * 0.2, 4), "persons": [], "groups": [], "crowded": False,
+            "target": {"id": None, "state": "none", "score": None, "xyz_map": None, "velocity_map": None},
+            "timing_ms": {"detect": 1.0}}
+
+
+def _parse_all(path):
+    """Every line of a jsonl file parsed (raises on the first broken one)."""
+    return [json.loads(x) for x in Path(path).read_bytes().splitlines()]
+
+
+def _wait(cond, timeout=3.0):
+    end = time.monotonic() + timeout
+    while not cond() and time.monotonic() < end:
+        time.sleep(0.01)
+    return cond()
+
+
+# ---------------------------------------------------------------- consumer gone
+
+def test_zmq_consumer_that_vanishes_mid_stream_costs_the_loop_nothing():
+    pub = ZmqPublisher("tcp://127.0.0.1:*", topic="edge_app", hwm=5)
+    sub = zmq.Context.instance().socket(zmq.SUB)
+    sub.setsockopt(zmq.SUBSCRIBE, b"")
+    sub.setsockopt(zmq.RCVTIMEO, 3000)
+    sub.connect(pub.endpoint)
+    time.sleep(0.3)
+    pub.submit(record(0))
+    assert json.loads(sub.recv_multipart()[1])["frame"] == 0
+    sub.close(linger=0)          # the consumer is gone without a word
+    t0 = time.perf_counter()
+    for i in range(1, 101):          # at a camera's pace: nothing queues up, nothing is lost
+        assert pub.submit(record(i))
+        time.sleep(0.005)
+    assert time.perf_counter() - t0 < 0.5 + 100 * 0.005
+    assert _wait(lambda: pub.written == 101)
+    assert pub.errors == 0 and pub.dropped == 0 and pub.close()
+
+
+class BrokenPipeOutput(ThreadedOutput):
+    """A consumer whose pipe broke: every write raises."""
+
+    name = "broken"
+    wants_image = False
+
+    def __init__(self):
+        super().__init__(queue_size=4)
+
+    def _write(self, record, image):
+        raise BrokenPipeError(32, "Broken pipe")
+
+
+def test_an_output_whose_consumer_is_gone_does_not_slow_the_loop(tmp_path):
+    cfg = sort_config(runtime={"rate_hz": 20.0, "realtime": True})
+    broken = BrokenPipeOutput()
+    jsonl = JsonlOutput(tmp_path / "frames.jsonl", flush_every_s=0.1)
+    pipe = Pipeline(cfg, make_stages(cfg), SyntheticSource(fps=100.0, live=True), [broken, jsonl],
+                    RunRequest("synthetic", str(tmp_path), max_seconds=1.5))
+    s = pipe.run()
+    assert s["achieved_hz"] == pytest.approx(20.0, rel=0.1) and s["deadline_misses"] <= 1
+    assert s["outputs"]["broken"]["errors"] >= 20 and s["outputs"]["broken"]["written"] == 0
+    assert len(_parse_all(tmp_path / "frames.jsonl")) == s["frames"]       # the others lost nothing
+
+
+# ---------------------------------------------------------------- file removed under the recorder
+
+def test_jsonl_removed_while_running_is_created_again(tmp_path):
+    path = tmp_path / "frames.jsonl"
+    out = JsonlOutput(path, flush_every_s=0.05)
+    for i in range(5):
+        out.submit(record(i))
+    assert _wait(lambda: path.exists() and len(path.read_bytes().splitlines()) == 5)
+    path.unlink()
+    for i in range(5, 10):
+        out.submit(record(i))
+    assert _wait(lambda: path.exists() and len(path.read_bytes().splitlines()) == 5)
+    assert out.close()
+    assert [r["frame"] for r in _parse_all(path)] == list(range(5, 10))
+    assert out.reopened == 1 and out.errors == 0
+
+
+def test_mcap_removed_while_running_starts_a_new_readable_file(tmp_path):
+    path = tmp_path / "results.mcap"
+    out = McapResults(path, flush_every_s=0.05)
+    for i in range(5):
+        out.submit(record(i))
+    assert _wait(lambda: out.written == 5)
+    time.sleep(0.15)
+    path.unlink()
+    assert _wait(lambda: out.reopened == 1)
+    for i in range(5, 9):
+        out.submit(record(i))
+    assert out.close()
+    assert [r["frame"] for r in read_results(path)] == [5, 6, 7, 8]   # a finished file, with index
+    assert out.errors == 0
+
+
+# ---------------------------------------------------------------- disk full (real EFBIG from the kernel)
+
+DISK_FULL_CHILD = r"""
+import json, os, resource, signal, sys, threading, time
+sys.path.insert(0, sys.argv[2])
+from runtime_fakes import SyntheticSource, make_stages, sort_config
+from edge_app.runtime.outputs import open_outputs
+from edge_app.runtime.pipeline import Pipeline, RunRequest
+
+out = sys.argv[1]
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)      # a write past the limit then fails with EFBIG
+cfg = sort_config(runtime={"rate_hz": 20.0, "realtime": True},
+                  outputs={"mcap": True, "flush_every_s": 0.1, "mcap_chunk_kb": 4})
+pipe = Pipeline(cfg, make_stages(cfg), SyntheticSource(fps=100.0, live=True),
+                open_outputs(cfg.outputs, out, 20.0), RunRequest("synthetic", out, max_seconds=4.0))
+soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+marks = {}
+
+def disk():
+    time.sleep(1.0)
+    # the disk is full: the smaller file may grow a little, the larger one not at all
+    size = min(os.path.getsize(os.path.join(out, f)) for f in ("frames.jsonl", "results.mcap"))
+    resource.setrlimit(resource.RLIMIT_FSIZE, (size + 1000, hard))
+    marks["full"] = pipe.last_result["frame"]
+    time.sleep(1.5)
+    marks["freed"] = pipe.last_result["frame"]
+    resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))          # space again
+
+threading.Thread(target=disk, daemon=True).start()
+s = pipe.run()
+print("RESULT " + json.dumps({"summary": s, "marks": marks}))
+"""
+
+
+def test_disk_full_keeps_the_rate_and_leaves_no_broken_line_or_chunk(tmp_path):
+    proc = subprocess.run([sys.executable, "-c", DISK_FULL_CHILD, str(tmp_path), str(TESTS)],
+                          capture_output=True, text=True, timeout=60, cwd=ROOT)
+    line = next((x for x in proc.stdout.splitlines() if x.startswith("RESULT ")), None)
+    assert line, proc.stdout[-2000:] + proc.stderr[-3000:]
+    res = json.loads(line[len("RESULT "):])
+    s, marks = res["summary"], res["marks"]
+    assert s["achieved_hz"] == pytest.approx(20.0, rel=0.15)        # the loop kept its rate
+    jl, mc = s["outputs"]["jsonl"], s["outputs"]["mcap"]
+    assert jl["errors"] >= 1 and jl["lines_lost"] >= 1               # the failure was seen and counted
+    assert "File too large" in mc["failed"] or "Errno 27" in mc["failed"]
+    recs = _parse_all(tmp_path / "frames.jsonl")                     # every line whole
+    frames = [r["frame"] for r in recs]
+    assert frames == sorted(frames)
+    assert any(f > marks["freed"] + 20 for f in frames)              # writing went on after the disk freed
+    assert len(recs) + jl["lines_lost"] == s["frames"]               # every frame accounted for
+    mcap = [r["frame"] for r in read_results(tmp_path / "results.mcap", partial=True)]  # to its last chunk
+    before = [f for f in frames if f < marks["full"]]
+    assert before and mcap[:len(before)] == before                    # nothing before the failure lost
+    assert mcap == sorted(set(mcap)) and mcap[-1] < marks["freed"]   # and the recording stopped there
+
+
+# ---------------------------------------------------------------- SIGKILL at any moment
+
+KILL_CHILD = r"""
+import sys, threading
+sys.path.insert(0, sys.argv[2])
+from runtime_fakes import SyntheticSource, make_stages, sort_config
+from edge_app.runtime.outputs import open_outputs
+from edge_app.runtime.pipeline import Pipeline, RunRequest
+
+out, flush = sys.argv[1], float(sys.argv[3])
+
+class Progress:
+    # what the loop has published, on stdout as it happens
+    name, wants_image, lag = "progress", False, 0
+    def submit(self, record, image=None, wait_s=0.0):
+        print("F", record["frame"], flush=True)
+    def close(self, timeout=0): return True
+    def stats(self): return {}
+
+cfg = sort_config(runtime={"rate_hz": 20.0, "realtime": True},
+                  outputs={"mcap": True, "mcap_thumbnails": True, "flush_every_s": flush})
+outs = open_outputs(cfg.outputs, out, 20.0, record_path=out + "/raw.mcap") + [Progress()]
+Pipeline(cfg, make_stages(cfg), SyntheticSource(fps=60.0, live=True), outs, RunRequest("synthetic", out)).run()
+"""
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_sigkill_loses_at_most_the_last_flush_period(tmp_path, seed):
+    from edge_app.sources.recording import RecordingSource
+    from edge_app.sources.settings import SourceSettings
+
+    flush = 0.25
+    proc = subprocess.Popen([sys.executable, "-c", KILL_CHILD, str(tmp_path), str(TESTS), str(flush)],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=ROOT)
+    published = []
+
+    def reader():
+        for ln in proc.stdout:
+            if ln.startswith("F "):
+                published.append(int(ln.split()[1]))
+
+    th = threading.Thread(target=reader, daemon=True)
+    th.start()
+    try:
+        assert _wait(lambda: len(published) >= 10, timeout=30), "the child never ran"
+        time.sleep(random.Random(seed).uniform(0.3, 1.5))               # an arbitrary moment
+        last_seen = published[-1]
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    recs = _parse_all(tmp_path / "frames.jsonl")                       # no half line, ever
+    frames = [r["frame"] for r in recs]
+    assert frames == published[:len(frames)]                           # what was published, in order
+    # at most one flush period (+ the output thread's wake-up, on a loaded machine) lost
+    max_lost = int(20 * (flush + 0.5))
+    assert frames and frames[-1] >= last_seen - max_lost, (frames[-1], last_seen)
+    mcap = [r["frame"] for r in read_results(tmp_path / "results.mcap", partial=True)]
+    assert mcap == frames[:len(mcap)] and mcap[-1] >= last_seen - max_lost
+    raw = RecordingSource(str(tmp_path / "raw.mcap"), SourceSettings())
+    raw_frames = [f.index for f in raw]
+    raw.close()
+    assert raw_frames == published[:len(raw_frames)] and raw_frames[-1] >= last_seen - max_lost
