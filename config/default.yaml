@@ -77,8 +77,9 @@ tracking:
     std_weight_velocity: 0.00625  # velocity process noise, fraction of box height [source: DeepSORT/ByteTrack Kalman filter]
   # depth-aware SORT (OCBP ReID)
   depth_sort:
-    max_age: 1  # frames a track coasts unmatched before deletion [source: SORT paper]
-    min_hits: 3  # consecutive hits before a track is reported [source: SORT paper]
+    max_age_s: 1.0  # seconds a track coasts unmatched before deletion (whole frames: round(max_age_s / frame period); 5 frames at 5 Hz). SORT's max_age of 1 frame was set for 30 fps (33 ms); the (x, z) gate keeps a coasting track from taking a person at another depth, so it may bridge an occlusion as long as DeepSORT/ByteTrack do (A_max / track_buffer 30 frames at 30 fps = 1 s) [source: DeepSORT A_max and ByteTrack track_buffer, in seconds]
+    min_hits: 3  # consecutive hits before a track is reported (counted in detections, not time: false detections are per-frame events) [source: SORT paper]
+    keep_confirmed: true  # a track that was confirmed stays confirmed while it lives and is reported as soon as it is matched again after coasting (DeepSORT's Confirmed state); false: SORT's rule, a re-found track is hidden for min_hits frames again [source: DeepSORT (track states)]
     iou_threshold: 0.3  # minimum IoU to match [source: SORT paper]
     gate_probability: 0.95  # chi-square quantile gating the (x, z) Mahalanobis distance (2 dof; 0.95 -> 5.99) [source: OCBP paper]
     position_std_m: 0.15  # measurement noise of a person's camera-frame x and z (m) [source: chosen here (depth-camera noise at 2-4 m)]
@@ -190,7 +191,7 @@ reid:
   # target state machine
   target:
     delta_reid: 0.8  # a candidate scoring above this is the target [source: OCBP paper]
-    confirm_frames: 2  # consecutive scored frames above delta_reid before re-identification (paper: 1; public code asks for several) [source: closest public OCBP code]
+    confirm_frames: 1  # consecutive scored frames above delta_reid before re-identification (paper: one score above delta_reid; some public code asks for several) [source: OCBP paper]
     min_train_steps: 50  # training steps before the model may re-identify [source: design choice]
     min_positives: 3  # positive samples received (stored or merged) before the model may re-identify [source: design choice]
     exclusion: true  # ids seen as non-target while the target was visible are never candidates [source: OCBP paper]
@@ -288,9 +289,9 @@ eval:
   scenes:
     image_width: 640  # rendered image width (px) [source: issue 7 (640x480)]
     image_height: 480  # rendered image height (px) [source: issue 7 (640x480)]
-    focal_px: 460.0  # focal length fx = fy (px) [source: RealSense D435 colour, 69 deg HFOV at 640 px (as eval.sim)]
+    focal_px: 376.7  # focal length fx = fy (px): 65 deg vertical FOV over 480 rows (80.7 deg horizontal over 640), 240 / tan(32.5 deg). A 1.7 m person 1.4 m ahead spans 60.3 deg vertically (1.2 m camera): the 55 deg of a 69 deg-HFOV 4:3 camera (f = 460) cuts the legs off at any pitch [source: RealSense D455 colour FOV 90 x 65 deg, 640x480 from 1280x800]
     camera_height_m: 1.2  # camera height above the ground [source: data README (robot camera 1.2 m high)]
-    pitch_deg: 0.0  # camera pitch, positive looks down [source: data README (level camera)]
+    pitch_deg: 10.47  # camera pitch, positive looks down: centres a person_height_m person follow_distance_m ahead vertically, (atan(camera_height / d) - atan((person_height - camera_height) / d)) / 2 (eval.scenes.framing_pitch_deg) [source: geometry of the defaults (whole person in view at 1.4 m)]
     follow_distance_m: 1.4  # 'following' camera: distance behind the target [source: OCBP paper (robot follows at 1.4 m)]
     heading_smoothing: 0.3  # 'following' camera: weight of the newest walking direction in the camera heading (exponential smoothing per frame) [source: ours]
     still_start_distance_m: 2.5  # 'still' camera: distance to the target at the first frame (it is then the person nearest the image centre, which is how the pipeline selects it) [source: ours]

@@ -99,6 +99,35 @@ def test_nearest_centre_selection_within_radius():
     assert sm2.target_id == 5
 
 
+def test_unconfirmed_tracks_reported_at_the_start_are_selectable():
+    """SORT reports every matched track during its first min_hits frames (confirmed=False):
+    the target is chosen on the first frame, not after min_hits."""
+    sm = TargetStateMachine(ReIDSettings(selection=SelectionSettings(mode="nearest_center", radius_m=3.0)))
+    early = Track(id=1, box=np.array([290.0, 100.0, 350.0, 340.0]), score=0.9, det_index=0,
+                  xyz=np.array([0.0, 0.0, 2.0]), confirmed=False)
+    plan = sm.step([early], IMG, False)
+    assert sm.target_id == 1 and sm.state == TRACKING and plan.sample == (1, True)
+    coasting = Track(id=1, box=early.box, score=0.9, det_index=None, confirmed=True)
+    sm.step([coasting], IMG, False)
+    assert sm.state == LOST                     # not matched this frame: not visible
+
+
+def test_one_score_above_delta_reidentifies_by_default():
+    """OCBP: a candidate whose score exceeds delta_ReID becomes the target (one frame)."""
+    s = ReIDSettings()
+    assert s.target.confirm_frames == 1
+    sm = TargetStateMachine(s)
+    a, b = track(1, 50, 0), track(2, 300, 1)
+    sm.select(1, [a, b])
+    sm.step([a, b], IMG, False)
+    c = track(3, 400, 1)
+    assert sm.step([b, c], IMG, True).candidates == [3]
+    sm.apply_scores(sm.generation, {3: s.target.delta_reid}, [b, c])   # not above: no
+    assert sm.state == LOST
+    sm.apply_scores(sm.generation, {3: s.target.delta_reid + 0.01}, [b, c])
+    assert sm.state == REIDENTIFIED and sm.target_id == 3
+
+
 # ---------------------------------------------------------------- the facade + workers
 
 def facade_cfg(**reid):

@@ -229,18 +229,21 @@ def test_sigkill_loses_at_most_the_last_flush_period(tmp_path, seed):
         last_seen = published[-1]
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
+        th.join(5)                                                      # every line it printed read
     finally:
         if proc.poll() is None:
             proc.kill()
     recs = _parse_all(tmp_path / "frames.jsonl")                       # no half line, ever
     frames = [r["frame"] for r in recs]
     assert frames == published[:len(frames)]                           # what was published, in order
-    # at most one flush period (+ the output thread's wake-up, on a loaded machine) lost
+    # at most one flush period (+ the output thread's wake-up, on a loaded machine) of the
+    # 20 Hz loop's records lost
     max_lost = int(20 * (flush + 0.5))
-    assert frames and frames[-1] >= last_seen - max_lost, (frames[-1], last_seen)
+    lost = lambda kept: published.index(last_seen) - published.index(kept[-1])  # noqa: E731
+    assert frames and lost(frames) <= max_lost, (frames[-1], last_seen)
     mcap = [r["frame"] for r in read_results(tmp_path / "results.mcap", partial=True)]
-    assert mcap == frames[:len(mcap)] and mcap[-1] >= last_seen - max_lost
+    assert mcap == published[:len(mcap)] and lost(mcap) <= max_lost
     raw = RecordingSource(str(tmp_path / "raw.mcap"), SourceSettings())
     raw_frames = [f.index for f in raw]
     raw.close()
-    assert raw_frames == published[:len(raw_frames)] and raw_frames[-1] >= last_seen - max_lost
+    assert raw_frames == published[:len(raw_frames)] and lost(raw_frames) <= max_lost

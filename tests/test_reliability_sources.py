@@ -270,11 +270,11 @@ def test_looping_file_sources_keep_time_and_frame_numbers_increasing(tmp_path, v
     assert [f.index for f in got] == list(range(10))
     assert np.allclose([f.t for f in got], [0.1 * i for i in range(10)])
     src.close()
-    vs = VideoSource(str(vtest), SourceSettings(loop=True))
-    vs.cap.set(5, 0)  # noqa: the read position is what matters: jump near the end
     import cv2
 
-    vs.cap.set(cv2.CAP_PROP_POS_FRAMES, vs.frame_count - 2)
+    vs = VideoSource(str(vtest), SourceSettings(loop=True))
+    vs.read()                                    # a first pass has begun (loop needs one frame)
+    vs.cap.set(cv2.CAP_PROP_POS_FRAMES, vs.frame_count - 2)   # jump near the end
     vs._index = vs.frame_count - 2
     ts = [vs.read().t for _ in range(5)]
     vs.close()

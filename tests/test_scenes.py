@@ -56,6 +56,23 @@ def test_person_at_distance_d_has_expected_pixel_height(d):
     assert p.depth == pytest.approx(d)
 
 
+def test_default_camera_sees_the_whole_followed_person():
+    """The following camera (1.4 m behind the target) must see it from head to feet: the
+    default pitch is the framing pitch of the default geometry, and the box is inside the image."""
+    s = ScenesSettings()
+    assert s.pitch_deg == pytest.approx(sc.framing_pitch_deg(s.camera_height_m, s.person_height_m,
+                                                             s.follow_distance_m), abs=0.01)
+    pose = CameraPose(0.0, 0.0, s.camera_height_m, 0.0, np.radians(s.pitch_deg))
+    x1, y1, x2, y2 = sc.place_person(1, (s.follow_distance_m, 0.0), pose, _solid_sprite(), s).rect
+    assert 0 < y1 and y2 < s.image_height
+    assert (y1 + y2) / 2 == pytest.approx(s.image_height / 2, abs=0.02 * s.image_height)  # centred
+    # The old camera (f = 460, 55 deg vertical FOV) cannot: the person spans more than its FOV.
+    old = ScenesSettings(focal_px=460.0)
+    span = np.degrees(np.arctan2(s.camera_height_m, s.follow_distance_m)
+                      + np.arctan2(s.person_height_m - s.camera_height_m, s.follow_distance_m))
+    assert span > 2 * np.degrees(np.arctan2(old.image_height / 2, old.focal_px))
+
+
 def test_person_to_the_left_is_left_and_behind_camera_is_dropped():
     s = ScenesSettings()
     left = sc.place_person(1, (4.0, 1.0), _level_pose(s), _solid_sprite(), s)  # +y is left of +x
@@ -104,6 +121,24 @@ def test_floor_depth_matches_ground_geometry():
     v = row + 0.5 - 120
     assert depth[row, 160] == pytest.approx(s.focal_px * s.camera_height_m / v, rel=1e-4)
     assert np.all(np.isnan(depth[:120]))                  # above the horizon: no reading
+
+
+def test_target_walking_out_of_depth_range_ends_the_window(cfg):
+    """A target walking straight away from a still camera leaves the view at max_depth_m
+    (no 3-D position beyond it); the window ends there, with no tail of far frames."""
+    import dataclasses
+
+    s = ScenesSettings(first_crossing_s=1.0, min_target_s=2.0, target_crossings=0)
+    times = np.arange(0.0, 12.0, 1.0 / s.render_hz)
+    walk = sc.Trajectory(1, np.array([0.0, 12.0]), np.array([[3.0, 0.0], [3.0 + 12.0 * 1.0, 0.0]]))  # 1 m/s
+    pose = _level_pose(s)
+    plan = sc.Plan(1, 0.0, times, [pose] * len(times), {1: walk}, [], 1)
+    sim = dataclasses.replace(cfg.eval.sim, image_width=s.image_width, image_height=s.image_height)
+    inside, _ = sc.target_visibility(plan, s, sim)
+    depth = 3.0 + times
+    np.testing.assert_array_equal(inside, depth <= s.max_depth_m)
+    done, _ = sc.finish_plan(plan, s, np.random.default_rng(0), sim)
+    assert len(done.times) == int(np.count_nonzero(depth <= s.max_depth_m))
 
 
 def test_keypoint_plausibility():

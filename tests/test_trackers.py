@@ -10,7 +10,7 @@ from edge_app.config import config_from_dict
 from edge_app.tracking import (TRACKERS, InvalidDetectionsError, Tracker, make_tracker,
                                sanitize_detections)
 from edge_app.tracking.settings import TrackingSettings
-from edge_app.types import Detections
+from edge_app.types import Detections, Frame
 
 NAMES = ["sort", "bytetrack", "depth_sort", "appearance"]
 DIM = 16
@@ -84,10 +84,15 @@ def test_new_tracker_and_reset_start_at_id_1(name):
 
 
 def gap_settings(name):
-    # SORT's paper value max_age=1 cannot bridge a 3-frame gap: give both SORTs 5 frames.
-    if name in ("sort", "depth_sort"):
+    # SORT's paper value max_age=1 cannot bridge a 3-frame gap: give SORT 5 frames
+    # (depth_sort's default max_age_s = 1 s is 5 frames at its 0.2 s frame period).
+    if name == "sort":
         return settings_for(name, max_age=5)
     return settings_for(name)
+
+
+def depth_sort_max_age_frames(s: TrackingSettings) -> int:
+    return int(round(s.depth_sort.max_age_s / s.depth_sort.frame_period_s))
 
 
 def test_person_missing_fewer_than_max_age_frames_keeps_id(name):
@@ -106,7 +111,7 @@ def test_person_missing_fewer_than_max_age_frames_keeps_id(name):
 
 def test_person_missing_longer_than_max_age_gets_a_new_id(name):
     s = gap_settings(name)
-    limit = {"sort": s.sort.max_age, "depth_sort": s.depth_sort.max_age,
+    limit = {"sort": s.sort.max_age, "depth_sort": depth_sort_max_age_frames(s),
              "bytetrack": s.bytetrack.max_lost, "appearance": s.appearance.max_age}[name]
     tr = make_tracker(s)
     ids = set()
@@ -187,6 +192,56 @@ def test_depth_sort_mixed_depth_never_crashes_and_copies_xyz():
     v = [t.velocity for t in out if t.det_index == 0][0]
     # z grows 0.05 m/frame at 5 Hz = 0.25 m/s
     assert v[2] == pytest.approx(0.25, abs=0.08) and np.isnan(v[1])
+
+
+def _occluded_walker(tr, frame_t=None, gap=range(10, 13), n=20):
+    """One person with depth, missing in ``gap`` frames; per frame the reported ids."""
+    seen = []
+    for f in range(n):
+        fr = None if frame_t is None else Frame(index=f, t=f * frame_t, bgr=np.zeros((4, 4, 3), np.uint8))
+        d = Detections.empty(f) if f in gap else dets(f, [box(200 + 4 * f, 240)], xyz=[[0.2, 0.0, 3.0]])
+        seen.append([t.id for t in tr.update(d, fr)])
+    return seen
+
+
+@pytest.mark.parametrize("keep", [True, False])
+def test_depth_sort_reports_a_confirmed_track_at_once_after_coasting(keep):
+    seen = _occluded_walker(make_tracker(settings_for("depth_sort", keep_confirmed=keep)))
+    assert seen[9] == [1] and seen[10:13] == [[], [], []]
+    if keep:  # DeepSORT's states: still confirmed, reported when matched again
+        assert seen[13:] == [[1]] * 7
+    else:     # SORT's rule: hidden until min_hits new consecutive hits (the re-match is the first)
+        k = TrackingSettings().depth_sort.min_hits - 1
+        assert seen[13:13 + k] == [[]] * k and seen[13 + k:] == [[1]] * (7 - k)
+
+
+def test_depth_sort_max_age_is_seconds_of_the_frames_clock():
+    s = settings_for("depth_sort", max_age_s=1.0)
+    # At 10 Hz one second is 10 frames: a 6-frame gap is bridged ...
+    seen = _occluded_walker(make_tracker(s), frame_t=0.1, gap=range(10, 16), n=24)
+    assert {i for ids in seen for i in ids} == {1}
+    # ... but at 5 Hz (the same frames 0.2 s apart) it is more than 5 frames: a new track.
+    seen = _occluded_walker(make_tracker(s), frame_t=0.2, gap=range(10, 16), n=24)
+    assert {i for ids in seen for i in ids} == {1, 2}
+
+
+@pytest.mark.parametrize("name_", ["sort", "depth_sort"])
+def test_coasting_track_is_not_taken_by_a_person_at_another_depth(name_):
+    """The target (3 m) is hidden for 3 frames by a nearer person (1.6 m) seen only then,
+    whose box covers the target's: IoU alone hands the target's coasting track to the
+    occluder; depth_sort's (x, z) gate does not."""
+    tr = make_tracker(settings_for("sort", max_age=5) if name_ == "sort" else settings_for("depth_sort"))
+    target, occluder = [], []
+    for f in range(20):
+        hidden = 10 <= f < 13
+        b, xyz = (box(322, 250, 90, 300), [[0.01, 0.0, 1.6]]) if hidden else (box(320, 240), [[0.0, 0.0, 3.0]])
+        out = ids_of(tr.update(dets(f, [b], xyz=xyz)))
+        (occluder if hidden else target).append(out.get(0))
+    assert target[:10] == [1] * 10
+    if name_ == "sort":
+        assert 1 in occluder
+    else:
+        assert 1 not in occluder and set(target) == {1}
 
 
 def test_appearance_embedding_is_best_gallery_match_and_gallery_is_bounded():
@@ -290,7 +345,8 @@ def signature(s: TrackingSettings):
 # A value that must change behaviour on the rich scene, per key (defaults are the papers').
 PERTURB = {
     "sort": {"max_age": 4, "min_hits": 1, "iou_threshold": 0.9},
-    "depth_sort": {"max_age": 4, "min_hits": 1, "iou_threshold": 0.9, "gate_probability": 0.6,
+    "depth_sort": {"max_age_s": 0.4, "min_hits": 1, "keep_confirmed": False, "iou_threshold": 0.9,
+                   "gate_probability": 0.6,
                    "position_std_m": 0.02, "position_init_std_m": 3.0, "velocity_init_std_m": 0.01,
                    "process_std_m": 0.5, "frame_period_s": 0.04},
     "bytetrack": {"high_threshold": 0.8, "low_threshold": 0.4, "new_track_threshold": 0.9,

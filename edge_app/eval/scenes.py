@@ -139,6 +139,14 @@ def following_poses(target: Trajectory, times: np.ndarray, fallback_heading: np.
     return poses
 
 
+def framing_pitch_deg(camera_height_m: float, person_height_m: float, distance_m: float) -> float:
+    """Downward pitch that centres a standing person ``distance_m`` ahead in the vertical
+    field of view: the mean of the angles below (feet) and above (head) the horizon."""
+    below = math.atan2(camera_height_m, distance_m)
+    above = math.atan2(person_height_m - camera_height_m, distance_m)
+    return math.degrees((below - above) / 2.0)
+
+
 def intrinsics_of(s: ScenesSettings) -> Intrinsics:
     return Intrinsics(s.focal_px, s.focal_px, s.image_width / 2.0, s.image_height / 2.0,
                       s.image_width, s.image_height)
@@ -378,12 +386,17 @@ def _plan(scene: Scene, trajs: dict, camera: str, s: ScenesSettings, rng):
         yield Plan(pid, t0, times, poses, people, [], side)
 
 
+_BOX_SPRITE = Sprite(np.zeros((100, 35, 3), np.uint8), np.full((100, 35), 255, np.uint8), "")  # box geometry only
+
+
 def target_visibility(plan: Plan, s: ScenesSettings, sim_settings) -> tuple[np.ndarray, np.ndarray]:
-    """Per frame, from box geometry alone (no sprites): is the target inside the image, and is it
-    seen (unoccluded box share >= ``min_visible``, as eval.sim's raster counts it)."""
+    """Per frame, from box geometry alone (no sprites): is the target in view (inside the
+    image and within the depth camera's ``max_depth_m``: farther, OCBP has no 3-D position
+    for it), and is it seen (unoccluded box share >= ``min_visible``, as eval.sim's raster
+    counts it)."""
     from edge_app.eval.sim import visible_fraction
 
-    shape = Sprite(np.zeros((100, 35, 3), np.uint8), np.full((100, 35), 255, np.uint8), "")
+    shape = _BOX_SPRITE
     inside = np.zeros(len(plan.times), bool)
     seen = np.zeros(len(plan.times), bool)
     for k, t in enumerate(plan.times):
@@ -392,14 +405,24 @@ def target_visibility(plan: Plan, s: ScenesSettings, sim_settings) -> tuple[np.n
         ti = next((i for i, p in enumerate(placed) if p.pid == plan.target), None)
         if ti is None:
             continue
-        x1, y1, x2, y2 = placed[ti].rect
-        area = max(0, min(x2, s.image_width) - max(x1, 0)) * max(0, min(y2, s.image_height) - max(y1, 0))
-        inside[k] = (area >= s.min_visible * (x2 - x1) * (y2 - y1)
-                     and min(y2, s.image_height) - max(y1, 0) >= s.min_box_height_px)
+        inside[k] = _box_in_image(placed[ti], s) and placed[ti].depth <= s.max_depth_m
         boxes = np.array([p.rect for p in placed], np.float64)
         vis = visible_fraction(boxes, np.array([p.depth for p in placed]), sim_settings)
         seen[k] = inside[k] and vis[ti] >= s.min_visible
     return inside, seen
+
+
+def _target_in_image(plan: Plan, k: int, s: ScenesSettings) -> bool:
+    tr, t = plan.people[plan.target], float(plan.times[k])
+    p = place_person(plan.target, tr.at(t), plan.poses[k], _BOX_SPRITE, s) if tr.present(t) else None
+    return p is not None and _box_in_image(p, s)
+
+
+def _box_in_image(p: Placed, s: ScenesSettings) -> bool:
+    x1, y1, x2, y2 = p.rect
+    area = max(0, min(x2, s.image_width) - max(x1, 0)) * max(0, min(y2, s.image_height) - max(y1, 0))
+    return area >= s.min_visible * (x2 - x1) * (y2 - y1) and \
+        min(y2, s.image_height) - max(y1, 0) >= s.min_box_height_px
 
 
 def finish_plan(plan: Plan, s: ScenesSettings, rng, sim_settings) -> Optional[tuple[Plan, int]]:
@@ -409,10 +432,13 @@ def finish_plan(plan: Plan, s: ScenesSettings, rng, sim_settings) -> Optional[tu
     inside, seen = target_visibility(plan, s, sim_settings)
     if not inside[0]:
         return None
-    end = int(np.argmin(inside)) if not inside.all() else len(inside)   # first frame out of the image
+    end = int(np.argmin(inside)) if not inside.all() else len(inside)   # first frame out of view
     if end / s.render_hz < s.min_target_s:
         return None
-    keep = min(len(inside), end + int(round(CROSSING_TAIL_S * s.render_hz)))
+    # A tail shows the target leaving the image; one that walked out of depth range is still
+    # in the image (it would be annotated there): the window ends at once.
+    out_of_image = end < len(inside) and not _target_in_image(plan, end, s)
+    keep = min(len(inside), end + int(round(CROSSING_TAIL_S * s.render_hz))) if out_of_image else end
     times, poses = plan.times[:keep], plan.poses[:keep]
     people = {p: tr for p, tr in plan.people.items() if tr.span[1] >= times[0] and tr.span[0] <= times[-1]}
     extra, info = _crossers(plan.people[plan.target], times, poses, s, rng, float(plan.times[end - 1]))
@@ -733,35 +759,31 @@ def exact_box_groups(gt_persons, n_frames: int, image_size, group_settings) -> d
 
 
 def score_target(gt_target: dict, predicted: dict, success_px: float, render_hz: float) -> dict:
-    """Success rate over the frames where the target is visible; losses, recoveries and the
-    delay from the target's reappearance to its next success. ``predicted``: frame -> box or None."""
+    """Success rate over the frames where the target is visible (``eval.target.success_rate``);
+    losses, recoveries and the delay from the target's reappearance to its next success.
+    ``gt_target``: frame -> true box or None; ``predicted``: frame -> box or None."""
+    from edge_app.eval.target import centre_hits, success_rate
+
     frames = sorted(gt_target)
-    ok_seq, n_ann, n_ok = [], 0, 0
-    delays, pending, prev_visible = [], None, True
-    for f in frames:
-        gt = gt_target[f]
-        if gt is None:
+    hits = centre_hits([predicted.get(f) for f in frames], [gt_target[f] for f in frames], success_px)
+    ok_seq, delays, pending, prev_visible = [], [], None, True
+    for f, ok in zip(frames, hits):
+        if ok is None:
             prev_visible = False
             continue
-        n_ann += 1
-        box = predicted.get(f)
-        ok = False
-        if box is not None:
-            c_gt = (gt[:2] + gt[2:]) / 2
-            c = (np.asarray(box[:2]) + np.asarray(box[2:])) / 2
-            ok = bool(np.hypot(*(c - c_gt)) <= success_px)
         if not prev_visible and f != frames[0]:
             pending = f   # the target reappears: time until it is found again
         if pending is not None and ok:
             delays.append((f - pending) / render_hz)
             pending = None
         prev_visible = True
-        n_ok += ok
         ok_seq.append(ok)
     losses = sum(1 for a, b in zip(ok_seq, ok_seq[1:]) if a and not b)
     recoveries = sum(1 for a, b in zip(ok_seq, ok_seq[1:]) if not a and b)
-    return {"target_success_rate": n_ok / n_ann if n_ann else None, "target_frames": n_ann,
-            "target_successes": int(n_ok), "target_losses": losses, "target_recoveries": recoveries,
+    rate = success_rate([predicted.get(f) for f in frames], [gt_target[f] for f in frames], success_px) \
+        if ok_seq else None
+    return {"target_success_rate": rate, "target_frames": len(ok_seq),
+            "target_successes": int(sum(ok_seq)), "target_losses": losses, "target_recoveries": recoveries,
             "reappearances_found": len(delays), "reappearances_missed": int(pending is not None),
             "reid_delay_s_mean": float(np.mean(delays)) if delays else None,
             "reid_delay_s_max": float(np.max(delays)) if delays else None}
@@ -829,15 +851,20 @@ def eval_scene(scene_dir: str, cfg, tracker: Optional[str] = None, out_dir: Opti
         "scene": scene["scene"], "camera": scene["camera"], "seed": scene["seed"], "tracker": name,
         "frames": n, "frames_missing": len(missing), "target_occlusions": scene["target_occlusions"],
         "mota": mot["MOTA"], "idf1": mot["IDF1"], "hota": mot["HOTA"], "id_switches": mot["IDs"],
-        "group_f1_23": groups["f1_23"], "group_f1_1": groups["f1_1"],
-        "group_mota": groups["mot"]["MOTA"],
-        "group_f1_23_exact": exact["f1_23"], "group_f1_1_exact": exact["f1_1"],
+        # No true group in the window: recall, hence F1, is undefined (not 0).
+        "group_f1_23": _defined(groups, "f1_23"), "group_f1_1": _defined(groups, "f1_1"),
+        "group_mota": groups["mot"]["MOTA"] if groups["true_groups"] else None,
+        "group_f1_23_exact": _defined(exact, "f1_23"), "group_f1_1_exact": _defined(exact, "f1_1"),
         **target,
         "persons": mot, "groups": groups, "groups_exact_boxes": exact,
     }
     if summary is not None:
         figures["hz"] = summary.get("hz", summary.get("achieved_hz"))
     return figures
+
+
+def _defined(group_figures: dict, key: str):
+    return group_figures[key] if group_figures["true_groups"] else None
 
 
 TABLE_COLUMNS = (("scene", "scene", "{}"), ("camera", "camera", "{}"), ("tracker", "tracker", "{}"),

@@ -13,12 +13,18 @@ class ScenesSettings:
     # --- camera
     image_width: int = param(640, "rendered image width (px)", min=64, source="issue 7 (640x480)")
     image_height: int = param(480, "rendered image height (px)", min=64, source="issue 7 (640x480)")
-    focal_px: float = param(460.0, "focal length fx = fy (px)", min=1.0,
-                            source="RealSense D435 colour, 69 deg HFOV at 640 px (as eval.sim)")
+    focal_px: float = param(376.7, "focal length fx = fy (px): 65 deg vertical FOV over 480 rows "
+                            "(80.7 deg horizontal over 640), 240 / tan(32.5 deg). A 1.7 m person 1.4 m "
+                            "ahead spans 60.3 deg vertically (1.2 m camera): the 55 deg of a 69 deg-HFOV "
+                            "4:3 camera (f = 460) cuts the legs off at any pitch", min=1.0,
+                            source="RealSense D455 colour FOV 90 x 65 deg, 640x480 from 1280x800")
     camera_height_m: float = param(1.2, "camera height above the ground", min=0.1,
                                    source="data README (robot camera 1.2 m high)")
-    pitch_deg: float = param(0.0, "camera pitch, positive looks down", min=-45.0, max=45.0,
-                             source="data README (level camera)")
+    pitch_deg: float = param(10.47, "camera pitch, positive looks down: centres a person_height_m person "
+                             "follow_distance_m ahead vertically, (atan(camera_height / d) - "
+                             "atan((person_height - camera_height) / d)) / 2 "
+                             "(eval.scenes.framing_pitch_deg)", min=-45.0, max=45.0,
+                             source="geometry of the defaults (whole person in view at 1.4 m)")
     follow_distance_m: float = param(1.4, "'following' camera: distance behind the target", min=0.3,
                                      source="OCBP paper (robot follows at 1.4 m)")
     heading_smoothing: float = param(0.3, "'following' camera: weight of the newest walking direction "

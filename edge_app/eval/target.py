@@ -129,28 +129,108 @@ def eval_ccf(ccf_dir: str, cfg, models_dir, json_path: Optional[str] = None, emb
     return figures
 
 
-def success_rate(pred_boxes, true_boxes, px: float = 50.0) -> float:
-    """Share of annotated frames whose predicted target box centre is within ``px`` of the
-    true one (OCBP). Frames whose true box is None/NaN are not annotated; a missing
-    prediction on an annotated frame is a failure."""
+def centre_hits(pred_boxes, true_boxes, px: float = 50.0) -> list:
+    """Per frame: True / False when the target is annotated (its predicted box centre is /
+    is not within ``px`` of the true one), None when it is not (true box None/NaN). A
+    missing prediction on an annotated frame is a failure."""
     if len(pred_boxes) != len(true_boxes):
         raise ValueError(f"success_rate: {len(pred_boxes)} predictions for {len(true_boxes)} frames")
-    hits = total = 0
+    out = []
     for i, (p, t) in enumerate(zip(pred_boxes, true_boxes)):
         if t is None or not np.all(np.isfinite(np.asarray(t, np.float64))):
+            out.append(None)
             continue
         t = np.asarray(t, np.float64)
         if t.shape != (4,):
             raise ValueError(f"success_rate: frame {i}: true box {t.tolist()} is not [x1, y1, x2, y2]")
-        total += 1
         if p is None or not np.all(np.isfinite(np.asarray(p, np.float64))):
+            out.append(False)
             continue
         p = np.asarray(p, np.float64)
+        if p.shape != (4,):
+            raise ValueError(f"success_rate: frame {i}: predicted box {p.tolist()} is not [x1, y1, x2, y2]")
         d = np.hypot((p[0] + p[2] - t[0] - t[2]) / 2.0, (p[1] + p[3] - t[1] - t[3]) / 2.0)
-        hits += int(d <= px)
-    if total == 0:
+        out.append(bool(d <= px))
+    return out
+
+
+def success_rate(pred_boxes, true_boxes, px: float = 50.0) -> float:
+    """Share of annotated frames whose predicted target box centre is within ``px`` of the
+    true one (OCBP); see :func:`centre_hits`."""
+    hits = [h for h in centre_hits(pred_boxes, true_boxes, px) if h is not None]
+    if not hits:
         raise ValueError("success_rate: no annotated frame")
-    return hits / total
+    return sum(hits) / len(hits)
+
+
+def _find_run(sequence_dir: Path) -> tuple[Path, Path]:
+    """(folder holding gt/target.txt, frames.jsonl) for a sequence folder or one of its runs."""
+    from edge_app.eval.scenes import GT_TARGET
+
+    for root in (sequence_dir, sequence_dir.parent):
+        if (root / GT_TARGET).is_file():
+            break
+    else:
+        raise FileNotFoundError(f"{sequence_dir / GT_TARGET}: no target annotation (frame,x,y,w,h rows)")
+    if (sequence_dir / "frames.jsonl").is_file():
+        return root, sequence_dir / "frames.jsonl"
+    runs = sorted(sequence_dir.glob("run-*/frames.jsonl"))
+    if not runs:
+        raise FileNotFoundError(f"{sequence_dir}: no frames.jsonl here or in a run-*/ folder "
+                                "(run `edge-app run --source ... --out DIR/run-NAME` first)")
+    if len(runs) > 1:
+        names = ", ".join(str(r.parent) for r in runs)
+        raise ValueError(f"{sequence_dir}: {len(runs)} runs ({names}): pass one of them as --sequence")
+    return root, runs[0]
+
+
+def _target_boxes(records: dict, path: Path) -> dict:
+    """1-based frame -> the reported target's box (None when no target or no such person)."""
+    out = {}
+    for idx, rec in records.items():
+        tid = (rec.get("target") or {}).get("id")
+        box = None
+        if tid is not None:
+            for p in rec.get("persons", []):
+                if p.get("id") == tid:
+                    box = np.asarray(p.get("box"), np.float64)
+                    if box.shape != (4,):
+                        raise ValueError(f"{path}: frame {idx}: person {tid} box {p.get('box')!r} "
+                                         "is not [x1, y1, x2, y2]")
+                    break
+        out[idx + 1] = box
+    return out
+
+
+def eval_target_sequence(sequence_dir: str, cfg, models_dir=None) -> dict:
+    """The paper's success rate of a finished run on a sequence with ``gt/target.txt``.
+
+    ``sequence_dir`` holds ``gt/target.txt`` (``frame,x,y,w,h`` with 1-based frames, or
+    ``frame,`` where the target is not visible) and ``frames.jsonl`` there or in its one
+    ``run-*/`` folder; or it is that run folder itself. Scored by ``scenes.score_target``
+    at ``cfg.eval.target_success_px``; a frame missing from frames.jsonl is a failure.
+    ``models_dir`` is not needed to score a finished run (the CLI passes it)."""
+    from edge_app.eval.scenes import read_frames_jsonl, read_gt_target, score_target
+
+    root, jsonl = _find_run(Path(sequence_dir))
+    truth = read_gt_target(str(root))
+    records = read_frames_jsonl(str(jsonl))
+    predicted = _target_boxes(records, jsonl)
+    rate_hz = float(cfg.runtime.rate_hz)
+    times = sorted(rec["t"] for rec in records.values() if isinstance(rec.get("t"), (int, float)))
+    if len(times) > 1 and times[-1] > times[0]:
+        rate_hz = (len(times) - 1) / (times[-1] - times[0])   # the run's own frame rate
+    fig = score_target(truth, predicted, cfg.eval.target_success_px, rate_hz)
+    if fig["target_success_rate"] is None:
+        raise ValueError(f"{root / 'gt' / 'target.txt'}: the target is visible in no frame")
+    annotated = [f for f, b in truth.items() if b is not None]
+    return {
+        "target_success_rate": fig["target_success_rate"], "success_px": cfg.eval.target_success_px,
+        "frames": len(truth), "correct": fig["target_successes"], "total": fig["target_frames"],
+        "losses": fig["target_losses"], "recoveries": fig["target_recoveries"],
+        "frames_missing": sum(1 for f in annotated if f not in predicted),
+        "frames_jsonl": str(jsonl), **fig,
+    }
 
 
 def format_target_table(figures: dict) -> str:
@@ -164,6 +244,13 @@ def format_target_table(figures: dict) -> str:
         lines.append(f"{'image':<10}{'truth':>7}{'score':>9}{'pred':>6}")
         for k in sorted(figures["scores"]):
             lines.append(f"{k:<10}{figures['labels'][k]:>7}{figures['scores'][k]:>9.4f}{figures['predicted'][k]:>6}")
-    if "success_rate" in figures:
+    if "target_success_rate" in figures:
+        lines.append(f"{figures.get('frames_jsonl', '')}")
+        lines.append(f"success rate (centre within {figures.get('success_px', 50)} px): "
+                     f"{figures['target_success_rate']:.3f} ({figures['correct']}/{figures['total']} frames "
+                     f"with the target visible, of {figures['frames']}); losses {figures['losses']}, "
+                     f"recoveries {figures['recoveries']}, frames missing from the run "
+                     f"{figures['frames_missing']}")
+    elif "success_rate" in figures:
         lines.append(f"success rate (centre within {figures.get('success_px', 50)} px): {figures['success_rate']:.3f}")
     return "\n".join(lines)

@@ -14,17 +14,23 @@ import cv2
 import numpy as np
 
 from edge_app.inference.manifest import ModelError, REBUILD_HINT
-from edge_app.inference.session import create_session
+from edge_app.inference.session import FallbackSession
 from edge_app.inference.settings import EmbedderSettings, InferenceSettings
 
 
 class Embedder:
     """``embed(bgr, boxes, want_maps)`` on the manifest's re-ID model."""
 
+    @property
+    def info(self):
+        """SessionInfo of the session in use (it changes after a run-time fallback)."""
+        return self.session.info
+
     def __init__(self, models_dir: str | Path, embedder_settings: EmbedderSettings,
                  inference_settings: InferenceSettings, manifest: Optional[dict] = None):
         self.settings = embedder_settings
-        self.session, self.info, self.entry = create_session(models_dir, embedder_settings.model,
+        # FallbackSession: a provider failing at run time hands over to the next one.
+        self.session, _, self.entry = FallbackSession.create(models_dir, embedder_settings.model,
                                                              inference_settings, manifest=manifest)
         meta = self.entry.meta
         self.height = int(meta.get("input_height", embedder_settings.input_height))

@@ -88,8 +88,9 @@ class SelectionSettings:
 @dataclass
 class TargetSettings:
     delta_reid: float = param(0.8, "a candidate scoring above this is the target", min=0.0, max=1.0, source=OCBP)
-    confirm_frames: int = param(2, "consecutive scored frames above delta_reid before re-identification "
-                                "(paper: 1; public code asks for several)", min=1, source=OCBP_CODE)
+    confirm_frames: int = param(1, "consecutive scored frames above delta_reid before re-identification "
+                                "(paper: one score above delta_reid; some public code asks for several)",
+                                min=1, source=OCBP)
     min_train_steps: int = param(50, "training steps before the model may re-identify", min=0,
                                  source="design choice")
     min_positives: int = param(3, "positive samples received (stored or merged) before the model may "

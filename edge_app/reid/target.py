@@ -34,8 +34,10 @@ class FramePlan:
 
 
 def _visible(tracks) -> dict:
-    """Tracks matched to a detection this frame, by id."""
-    return {t.id: t for t in tracks if t.det_index is not None and t.confirmed}
+    """Tracks matched to a detection this frame, by id. Every track a tracker reports
+    counts: its reporting rule decides who is a person (SORT also reports unconfirmed
+    tracks during the first ``min_hits`` frames of a run, so a target can be chosen at once)."""
+    return {t.id: t for t in tracks if t.det_index is not None}
 
 
 class TargetStateMachine:

@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional
 
+import numpy as np
+
 from edge_app.runtime.grabber import LatestFrameGrabber, ReconnectPolicy
 from edge_app.runtime.host import host_info, rss_mb
 from edge_app.runtime.outputs import close_outputs, open_outputs
@@ -296,6 +298,11 @@ class Pipeline:
             with sw("embed"):
                 desc, maps = st.embedder.embed(frame.bgr, det.boxes, want_maps=st.want_maps)
                 det.embeddings = desc
+                if st.sanitize is not None and desc is not None and not np.isfinite(desc).all():
+                    # a box with no pixels in the image has no descriptor: drop that person
+                    keep = np.isfinite(desc).all(axis=1)
+                    det = det.subset(keep)
+                    maps = None if maps is None else maps[keep]
         tracks = None
         if st.tracker is not None:
             with sw("track"):

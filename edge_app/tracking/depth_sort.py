@@ -6,8 +6,14 @@ of the measured ``(x, z)`` to the track's, and a pair is allowed only with IoU a
 ``iou_threshold`` and ``d^2`` inside the chi-square gate (2 dof). A person without a
 position (``xyz`` NaN: no depth) or a track that never had one is associated on IoU alone,
 as plain SORT; a track gets its (x, z) from its first detection that has one.
-Reporting and deletion follow SORT (``min_hits``, ``max_age``). ``Track.velocity`` is the
-camera-frame ``[vx, NaN, vz]`` in m/s (NaN while the track has no position).
+Reporting follows SORT: a track is reported when matched and confirmed (``min_hits``
+consecutive hits after its first frame), and during the first ``min_hits`` frames of a run
+every matched track is. With ``keep_confirmed`` a confirmed track stays confirmed through a
+coast (DeepSORT's track states), so a person found again after an occlusion is reported at
+once. A track is deleted after ``max_age_s`` seconds unmatched, counted in whole frames of
+the current frame period (time stamps of the frames, else ``frame_period_s``).
+``Track.velocity`` is the camera-frame ``[vx, NaN, vz]`` in m/s (NaN while the track has no
+position).
 """
 from __future__ import annotations
 
@@ -111,14 +117,18 @@ class DepthSortTracker:
         early = self._frame_count <= s.min_hits
         states = uvsr_to_xyxy(st.mean[:, :4])
         for i, r in enumerate(st.records):
-            r.confirmed = r.hit_streak >= s.min_hits
+            r.confirmed = r.hit_streak >= s.min_hits or (s.keep_confirmed and r.confirmed)
             if r.time_since_update == 0 and (r.confirmed or early):
                 v = np.full(3, np.nan)
                 if r.extra["has_xz"]:
                     v[[0, 2]] = st.mean[i, XZ_VELOCITY] / dt
                 out.append(make_track(r, states[i], v))
-        st.keep(np.array([r.time_since_update <= s.max_age for r in st.records], dtype=bool))
+        st.keep(np.array([r.time_since_update <= self.max_age_frames(dt) for r in st.records], dtype=bool))
         return out
+
+    def max_age_frames(self, dt: float) -> int:
+        """``max_age_s`` in whole frames of period ``dt`` (s)."""
+        return int(round(self.settings.max_age_s / dt))
 
     def _correct(self, det, boxes, xz, has_pos, track_pos, matches):
         st = self._store

@@ -47,8 +47,18 @@ class ByteTrackSettings:
 
 @dataclass
 class DepthSortSettings:
-    max_age: int = param(1, "frames a track coasts unmatched before deletion", min=0, source="SORT paper")
-    min_hits: int = param(3, "consecutive hits before a track is reported", min=0, source="SORT paper")
+    max_age_s: float = param(1.0, "seconds a track coasts unmatched before deletion (whole frames: "
+                             "round(max_age_s / frame period); 5 frames at 5 Hz). SORT's max_age of 1 frame "
+                             "was set for 30 fps (33 ms); the (x, z) gate keeps a coasting track from "
+                             "taking a person at another depth, so it may bridge an occlusion as long as "
+                             "DeepSORT/ByteTrack do (A_max / track_buffer 30 frames at 30 fps = 1 s)",
+                             min=0.0, source="DeepSORT A_max and ByteTrack track_buffer, in seconds")
+    min_hits: int = param(3, "consecutive hits before a track is reported (counted in detections, not "
+                          "time: false detections are per-frame events)", min=0, source="SORT paper")
+    keep_confirmed: bool = param(True, "a track that was confirmed stays confirmed while it lives and is "
+                                 "reported as soon as it is matched again after coasting (DeepSORT's "
+                                 "Confirmed state); false: SORT's rule, a re-found track is hidden for "
+                                 "min_hits frames again", source="DeepSORT (track states)")
     iou_threshold: float = param(0.3, "minimum IoU to match", min=0.0, max=1.0, source="SORT paper")
     gate_probability: float = param(0.95, "chi-square quantile gating the (x, z) Mahalanobis distance "
                                     "(2 dof; 0.95 -> 5.99)", min=0.5, max=0.9999, source="OCBP paper")

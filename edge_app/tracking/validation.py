@@ -11,13 +11,16 @@ class InvalidDetectionsError(ValueError):
 
 
 def invalid_rows(det: Detections, min_box_px: float) -> np.ndarray:
-    """Boolean mask of rows whose box or score is NaN/inf or whose box is thinner than
-    ``min_box_px`` (zero or negative width/height)."""
+    """Boolean mask of rows whose box or score is NaN/inf, whose box is thinner than
+    ``min_box_px`` (zero or negative width/height), or whose embedding is not finite (the
+    embedder's NaN row for a box with no pixels in the image)."""
     b = np.asarray(det.boxes, dtype=np.float64)
     s = np.asarray(det.scores, dtype=np.float64)
     with np.errstate(invalid="ignore"):
         bad = ~np.isfinite(b).all(axis=1) | ~np.isfinite(s)
         bad |= ~((b[:, 2] - b[:, 0]) >= min_box_px) | ~((b[:, 3] - b[:, 1]) >= min_box_px)
+        if det.embeddings is not None and det.embeddings.ndim == 2:
+            bad |= ~np.isfinite(det.embeddings).all(axis=1)
     return bad
 
 
@@ -34,9 +37,8 @@ def _check_shapes(det: Detections):
             raise InvalidDetectionsError(f"{where}: {name} has {a.shape[0]} rows for {n} boxes")
     if det.xyz is not None and det.xyz.shape[1:] != (3,):
         raise InvalidDetectionsError(f"{where}: xyz must be [N, 3], got {det.xyz.shape}")
-    if det.embeddings is not None and (det.embeddings.ndim != 2
-                                       or not np.isfinite(det.embeddings).all()):
-        raise InvalidDetectionsError(f"{where}: embeddings must be a finite [N, D] array")
+    if det.embeddings is not None and det.embeddings.ndim != 2:
+        raise InvalidDetectionsError(f"{where}: embeddings must be an [N, D] array, got {det.embeddings.shape}")
 
 
 def validate_detections(det: Detections, min_box_px: float) -> None:
@@ -47,8 +49,8 @@ def validate_detections(det: Detections, min_box_px: float) -> None:
         rows = np.flatnonzero(bad)
         first = rows[0]
         raise InvalidDetectionsError(
-            f"frame {det.frame_index}: detection(s) {rows.tolist()} have a NaN/infinite score or "
-            f"box, or a box under {min_box_px} px wide/high (first: box "
+            f"frame {det.frame_index}: detection(s) {rows.tolist()} have a NaN/infinite score, "
+            f"box or embedding, or a box under {min_box_px} px wide/high (first: box "
             f"{np.asarray(det.boxes[first]).tolist()}, score {float(det.scores[first])})")
 
 
