@@ -119,6 +119,7 @@ def test_edge_scenes_run_every_frame_without_error(real_stages_cfg, tmp_path, sc
         # the box wholly outside the image never becomes a person with a made-up crop or position
         assert all(p["box"][0] > -500 for p in last["persons"])
         assert all(p["xyz"] is None or p["box"][2] > 0 for p in last["persons"])
+        assert s["dropped_detections"] == 2 * 4  # the two wholly-outside boxes, every frame, counted
 
 
 def test_a_target_that_never_existed_is_a_clear_error_and_the_service_goes_on(real_stages_cfg, tmp_path):

@@ -172,6 +172,7 @@ class Pipeline:
         self.control = None
         self.last_result: Optional[dict] = None
         self.frame_errors = 0
+        self.dropped_detections = 0
         self.source_error: Optional[str] = None
         self.grabber: Optional[LatestFrameGrabber] = None
         self.rss_start = rss_mb()
@@ -290,7 +291,8 @@ class Pipeline:
         with sw("detect"):
             det: Detections = st.detector.detect(frame.bgr, frame.index)
             if st.sanitize is not None:
-                det, _ = st.sanitize(det)
+                det, n_bad = st.sanitize(det)   # NaN/inf/empty boxes: dropped and counted
+                self.dropped_detections += n_bad
             if st.positions is not None and frame.depth is not None and frame.intrinsics is not None:
                 det.xyz = st.positions(det.boxes, det.keypoints, frame.depth, frame.intrinsics)
         maps = None
@@ -301,6 +303,7 @@ class Pipeline:
                 if st.sanitize is not None and desc is not None and not np.isfinite(desc).all():
                     # a box with no pixels in the image has no descriptor: drop that person
                     keep = np.isfinite(desc).all(axis=1)
+                    self.dropped_detections += int((~keep).sum())
                     det = det.subset(keep)
                     maps = None if maps is None else maps[keep]
         tracks = None
@@ -545,6 +548,7 @@ class Pipeline:
                        "fps": getattr(self.source, "fps", None),
                        "skipped": int(getattr(self.source, "skipped", 0))},
             "frame_errors": self.frame_errors,
+            "dropped_detections": self.dropped_detections,
             "source_error": self.source_error,
             "rejected_frames": dict(self.frame_check.rejected),
             "depth_dropped": dict(self.frame_check.depth_dropped),
