@@ -20,78 +20,52 @@ from collections import deque
 from typing import Optional, Sequence
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
 from edge_app.groups.settings import GroupSettings, GroupTrackSettings
+from edge_app.tracking.boxes import xyah_to_xyxy, xyxy_to_xyah
+from edge_app.tracking.xyah_filter import XyahFilter
 from edge_app.types import Group, Track
 
-# Aspect-ratio noise is absolute (the ratio has no pixel scale); DeepSORT's values.
-_ASPECT_STD = 1e-2
-_ASPECT_VEL_STD = 1e-5
-_ASPECT_MEAS_STD = 1e-1
-# Initial uncertainty, in multiples of the process noise (DeepSORT's values).
-_INIT_POS_FACTOR = 2.0
-_INIT_VEL_FACTOR = 10.0
 _INFEASIBLE = 1e9
 _MIN_BOX_HEIGHT_PX = 1.0  # the noise scales with h: a degenerate box must not zero it
 
 
 def box_to_xyah(box: np.ndarray) -> np.ndarray:
-    x1, y1, x2, y2 = (float(v) for v in box)
-    h = max(y2 - y1, _MIN_BOX_HEIGHT_PX)
-    return np.array([0.5 * (x1 + x2), 0.5 * (y1 + y2), (x2 - x1) / h, h])
+    b = np.asarray(box, np.float64).copy()
+    b[3] = max(b[3], b[1] + _MIN_BOX_HEIGHT_PX)
+    return xyxy_to_xyah(b)
 
 
 def xyah_to_box(m: np.ndarray) -> np.ndarray:
-    x, y, a, h = m[:4]
-    w = a * h
-    return np.array([x - w / 2, y - h / 2, x + w / 2, y + h / 2])
+    return xyah_to_xyxy(np.asarray(m[:4], np.float64))
 
 
 class BoxKalmanFilter:
-    """Constant-velocity Kalman filter on ``(x, y, a, h)``; noise scales with box height."""
+    """One group's box on the person trackers' filter (DeepSORT's height-scaled noise).
+
+    A thin per-track adapter: the shared filter is batched, a group track holds one state.
+    """
 
     def __init__(self, s: GroupTrackSettings):
-        self.sp = s.std_weight_position
-        self.sv = s.std_weight_velocity
-        self.F = np.eye(8)
-        self.F[:4, 4:] = np.eye(4)
-        self.H = np.eye(4, 8)
+        self.kf = XyahFilter(s.std_weight_position, s.std_weight_velocity)
 
     def initiate(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        h = max(z[3], _MIN_BOX_HEIGHT_PX)
-        std = [_INIT_POS_FACTOR * self.sp * h, _INIT_POS_FACTOR * self.sp * h, _ASPECT_STD,
-               _INIT_POS_FACTOR * self.sp * h, _INIT_VEL_FACTOR * self.sv * h,
-               _INIT_VEL_FACTOR * self.sv * h, _ASPECT_VEL_STD, _INIT_VEL_FACTOR * self.sv * h]
-        return np.r_[z, np.zeros(4)], np.diag(np.square(std))
+        mean, cov = self.kf.initiate(np.asarray(z, np.float64)[None])
+        return mean[0], cov[0]
 
     def predict(self, mean, cov):
-        h = max(mean[3], _MIN_BOX_HEIGHT_PX)
-        q = np.square([self.sp * h, self.sp * h, _ASPECT_STD, self.sp * h,
-                       self.sv * h, self.sv * h, _ASPECT_VEL_STD, self.sv * h])
-        return self.F @ mean, self.F @ cov @ self.F.T + np.diag(q)
-
-    def project(self, mean, cov):
-        h = max(mean[3], _MIN_BOX_HEIGHT_PX)
-        r = np.square([self.sp * h, self.sp * h, _ASPECT_MEAS_STD, self.sp * h])
-        return self.H @ mean, self.H @ cov @ self.H.T + np.diag(r)
+        m, c = self.kf.predict(mean[None], cov[None])
+        return m[0], c[0]
 
     def update(self, mean, cov, z):
-        proj_mean, proj_cov = self.project(mean, cov)
-        factor = cho_factor(proj_cov, lower=True, check_finite=False)
-        gain = cho_solve(factor, (cov @ self.H.T).T, check_finite=False).T
-        mean = mean + gain @ (z - proj_mean)
-        cov = cov - gain @ proj_cov @ gain.T
-        return mean, cov
+        m, c = self.kf.update(mean[None], cov[None], np.asarray(z, np.float64)[None])
+        return m[0], c[0]
 
     def squared_mahalanobis(self, mean, cov, zs: np.ndarray) -> np.ndarray:
         """Squared Mahalanobis distance of each row of ``zs`` [M, 4] to the projected state."""
-        proj_mean, proj_cov = self.project(mean, cov)
-        factor = cho_factor(proj_cov, lower=True, check_finite=False)
-        d = zs - proj_mean
-        return np.einsum("ij,ij->i", d, cho_solve(factor, d.T, check_finite=False).T)
+        return self.kf.mahalanobis_sq(mean[None], cov[None], np.asarray(zs, np.float64))[0]
 
 
 class GroupTrack:

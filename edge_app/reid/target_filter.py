@@ -12,6 +12,7 @@ from typing import Optional
 import numpy as np
 
 from edge_app.reid.settings import TransformSettings
+from edge_app.tracking.kalman import KalmanFilter, constant_velocity_model
 
 
 class TargetFilter:
@@ -26,13 +27,12 @@ class TargetFilter:
         self.x = self.p = self.t = self.t_measured = None
 
     def _predict(self, dt: float) -> None:
-        f = np.eye(6)
-        f[:3, 3:] = dt * np.eye(3)
+        # dt varies frame to frame, so F (and the white-noise-acceleration Q) are built per step.
+        kf = KalmanFilter(*constant_velocity_model(3, (0, 1, 2), dt))
         q = self.settings.process_accel ** 2
         g = np.block([[dt ** 4 / 4 * np.eye(3), dt ** 3 / 2 * np.eye(3)],
                       [dt ** 3 / 2 * np.eye(3), dt ** 2 * np.eye(3)]])
-        self.x = f @ self.x
-        self.p = f @ self.p @ f.T + q * g
+        self.x, self.p = kf.predict(self.x, self.p, q * g)
 
     def step(self, t: float, z: Optional[np.ndarray]) -> tuple:
         """Advance to time ``t`` (s) with measurement ``z`` (map frame, or None).
@@ -56,11 +56,8 @@ class TargetFilter:
         if dt > 0:
             self._predict(dt)
         if meas is not None:
-            h = np.hstack([np.eye(3), np.zeros((3, 3))])
-            s = h @ self.p @ h.T + self.settings.measurement_std ** 2 * np.eye(3)
-            k = np.linalg.solve(s, h @ self.p).T
-            self.x = self.x + k @ (meas - h @ self.x)
-            self.p = (np.eye(6) - k @ h) @ self.p
+            kf = KalmanFilter(*constant_velocity_model(3, (0, 1, 2)))
+            self.x, self.p = kf.update(self.x, self.p, meas, self.settings.measurement_std ** 2 * np.eye(3))
             self.t_measured = self.t
         if self.t - self.t_measured > self.settings.max_coast_s:
             return None, None
