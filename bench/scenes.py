@@ -69,6 +69,18 @@ Changes, each from the method, the paper, units or a defect (no search on these 
   near the camera whose box is clipped by the image bottom (the clipped bottom is not the foot
   point, so D_gp and D_h see two people side by side): a window and image-space-grouping limit, not
   a code bug.
+- After (this table): depth_sort target success eth still 0.947, eth following 0.932, hotel still
+  0.947, hotel following 1.000, zara01 still 0.638, zara01 following 1.000; two of six scenes meet
+  0.97. What is left (table above): eth/hotel still lose 4 frames each at the second crossing, a
+  new track (3 frames unreported + 1 frame of re-ID latency). In eth still the crosser's body cuts
+  the target's detection at frame 58 (IoU 0.56 with the truth), the track is updated with that
+  box and depth and misses the full detection at 59 (hotel still: same frames, not traced). eth following: 5 detector misses (frames 70-74) on the ccf
+  crop p13, whose GrabCut mask lost the lower legs (96 of 128 rows kept); the sprite is then
+  stretched to 1.7 m (eval.sprites: ccf crops are whole-person boxes and should keep their full
+  height). zara01 still: the target walks away from the still camera to 10 m (64 px); 12 frames
+  are detector misses below ~80 px and re-ID on the small, far crops is late (9 frames).
+- The camera change gave new windows: eth still now follows a standing target (id 52) with 2 true
+  group-frames in view (group F1 0 on exact boxes too), hotel still 9; their group F1 says little.
 - hotel following and zara01 following had identical target rows: the following camera keeps the
   target at the same image place at the same size and it wears the same 14 crops in order, on the
   same floor; only the other people differ.
