@@ -113,7 +113,7 @@ def scoring_time(cfg, models, n) -> dict:
             pf = [part_features(maps[k], boxes[k], kps, (480, 640, 3), cfg.reid.parts) for k in range(10)]
             t1 = time.perf_counter()
             feats, vis = np.stack([p[0] for p in pf]), np.stack([p[1] for p in pf])
-            probs = w.score(feats, vis) if backend == "numpy" else onnx.score(w, feats, vis)
+            _ = w.score(feats, vis) if backend == "numpy" else onnx.score(w, feats, vis)
             t2 = time.perf_counter()
             if i >= 5:
                 parts_ms.append((t1 - t0) * 1000.0)

@@ -38,12 +38,12 @@ RESELECT_AFTER_S = 20.0
 
 
 def find_video(arg: str | None) -> Path:
-    for p in (arg, os.environ.get("EDGE_APP_VTEST"), ROOT / ".cache/data/vtest.avi",
-              "/usr/share/doc/opencv-doc/examples/data/vtest.avi"):
-        if p and Path(p).is_file():
-            return Path(p)
-    sys.exit("vtest.avi not found: see ../shared/data/README.md (apt-get download opencv-doc) "
-             "or pass --source")
+    """--source, else vtest.avi from the cache (fetched from Debian's opencv-doc if missing)."""
+    if arg:
+        return Path(arg)
+    from export.data import vtest_path
+
+    return vtest_path(load_config().export.cache_dir)
 
 
 def drive_target(endpoint: str, stop: threading.Event, log: list) -> None:

@@ -111,3 +111,77 @@ def test_every_position_key_changes_the_result():
     assert np.isnan(person_xyz(BOX, k, d, K, with_(max_depth_m=1.5))).all()
     assert person_xyz(BOX, k, d, K, with_(max_depth_m=2.5, box_center_fraction=1.0))[0, 2] == \
         pytest.approx(2.0)
+
+
+# --------------------------------------------------------------------------- occlusion
+
+TARGET_BOX = [200.0, 100.0, 280.0, 400.0]     # 5 m away
+CROSSER_BOX = [235.0, 80.0, 335.0, 440.0]     # 2 m away, in front of the target's right part
+
+
+def occlusion_scene():
+    d = np.full((480, 640), 9.0, np.float32)
+    d[100:400, 200:280] = 5.0
+    d[80:440, 235:335] = 2.0                   # painted last: it is in front
+    return d
+
+
+def kpts_at(*points, conf=0.9):
+    k = np.zeros((17, 3), np.float32)
+    for j, (x, y) in zip(TORSO, points):
+        k[j] = (x, y, conf)
+    return k
+
+
+def test_partly_hidden_person_keeps_its_own_depth():
+    """The detector puts 3 of the target's 4 torso keypoints on the crosser's body: without
+    occlusion handling the median of its samples is the crosser's 2 m."""
+    target = kpts_at((215, 150), (250, 150), (245, 260), (260, 260))
+    crosser = kpts_at((255, 140), (315, 140), (260, 280), (310, 280))
+    boxes = np.array([TARGET_BOX, CROSSER_BOX])
+    xyz = person_xyz(boxes, np.stack([target, crosser]), occlusion_scene(), K)
+    assert xyz[0, 2] == pytest.approx(5.0)
+    assert xyz[1, 2] == pytest.approx(2.0)       # the occluder keeps its pixels, overlap included
+    # Its keypoints still place it (the pose model's joints, hidden or not): x is their mean at 5 m.
+    assert xyz[0, 0] == pytest.approx((np.mean([215, 250, 245, 260]) - 320) * 5.0 / 500)
+    # Row order does not matter.
+    swapped = person_xyz(boxes[::-1], np.stack([crosser, target]), occlusion_scene(), K)
+    np.testing.assert_allclose(swapped[::-1], xyz)
+    # Alone (the crosser undetected) nothing says who hides whom: the plain median.
+    assert person_xyz(boxes[:1], target[None], occlusion_scene(), K)[0, 2] == pytest.approx(2.0)
+
+
+def test_box_fallback_leaves_the_occluders_pixels_out():
+    d = occlusion_scene()
+    boxes = np.array([TARGET_BOX, CROSSER_BOX])
+    # No keypoints: the target's central region (228-252 x 205-295) is mostly the crosser's.
+    xyz = person_xyz(boxes, None, d, K)
+    assert xyz[0, 2] == pytest.approx(5.0) and xyz[1, 2] == pytest.approx(2.0)
+
+
+def test_person_hidden_but_for_the_occluders_pixels_is_nan_never_the_occluders_depth():
+    d = occlusion_scene()
+    d[100:400, 200:235] = 0.0                   # the target's visible strip has no reading
+    target = kpts_at((250, 150), (270, 150), (250, 260), (270, 260))
+    crosser = kpts_at((255, 140), (315, 140), (260, 280), (310, 280))
+    xyz = person_xyz(np.array([TARGET_BOX, CROSSER_BOX]), np.stack([target, crosser]), d, K)
+    assert xyz[1, 2] == pytest.approx(2.0)
+    assert not (xyz[0, 2] == pytest.approx(2.0))
+    # Its exclusive pixels read nothing, so it is measured on all of them (the crosser's 2 m):
+    # a tie with the crosser, and a tie hides the overlap from both: nothing is left for it.
+    assert np.isnan(xyz[0]).all()
+
+
+def test_nearer_person_inside_a_farther_persons_box_keeps_its_depth():
+    """A child (1.5 m) in front of an adult (3 m) whose box holds the child's entirely."""
+    d = np.full((480, 640), 9.0, np.float32)
+    d[60:460, 180:340] = 3.0
+    d[250:450, 230:290] = 1.5
+    adult = kpts_at((200, 120), (320, 120), (205, 300), (315, 300))
+    child = kpts_at((240, 280), (280, 280), (245, 360), (275, 360))
+    boxes = np.array([[180.0, 60.0, 340.0, 460.0], [230.0, 250.0, 290.0, 450.0]])
+    xyz = person_xyz(boxes, np.stack([adult, child]), d, K)
+    assert xyz[0, 2] == pytest.approx(3.0) and xyz[1, 2] == pytest.approx(1.5)
+    # Without keypoints the adult's central region is the child's: its own pixels around it are used.
+    xyz = person_xyz(boxes, None, d, K)
+    assert xyz[0, 2] == pytest.approx(3.0) and xyz[1, 2] == pytest.approx(1.5)

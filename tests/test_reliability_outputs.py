@@ -3,7 +3,6 @@ kernel write failure via RLIMIT_FSIZE in a child process), a file removed under 
 recorder, and SIGKILL at arbitrary moments: frames.jsonl, results.mcap and the raw MCAP
 recording stay readable up to their last flush (outputs.flush_every_s)."""
 import json
-import os
 import random
 import signal
 import subprocess
@@ -12,7 +11,6 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 import zmq
 

@@ -5,13 +5,15 @@ import hashlib
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
 from edge_app.eval import scenes as sc
 from edge_app.eval.scenes_settings import ScenesSettings
 from edge_app.eval.sim import CameraPose
-from edge_app.eval.sprites import CROWD, Sprite, SpriteBank, ccf_sprites, keypoints_plausible
+from edge_app.eval import sprites as sprites_mod
+from edge_app.eval.sprites import CROWD, Sprite, SpriteBank, ccf_sprites, cut_sprite, keypoints_plausible
 from edge_app.tracking.mot_io import read_mot
 
 SMALL = dict(image_width=320, image_height=240, focal_px=230.0, window_frames=30, min_target_s=4.0,
@@ -111,6 +113,73 @@ def test_gt_box_is_the_rendered_sprite_extent(bank):
         # The sprite is cropped tight to its mask: its painted pixels span the box (1 px tolerance).
         assert abs(xs.min() - box[0]) <= 1 and abs(xs.max() + 1 - box[2]) <= 1
         assert abs(ys.min() - box[1]) <= 1 and abs(ys.max() + 1 - box[3]) <= 1
+
+
+def _legs_like_the_ground(h=128, w=44):
+    """A whole-person crop whose lower legs have the ground's colour: GrabCut on colour alone
+    drops them (as it did on ccf p13: 96 of 128 rows)."""
+    rng = np.random.default_rng(0)
+    img = np.clip(rng.normal(120, 6, (h, w, 3)), 0, 255).astype(np.uint8)   # grey street
+    cv2.ellipse(img, (w // 2, 12), (7, 10), 0, 0, 360, (30, 30, 40), -1)     # head
+    img[22:88, 8:w - 8] = (40, 60, 200)                                    # red coat
+    return img
+
+
+def test_whole_person_crop_keeps_its_full_height():
+    s = ScenesSettings()
+    img = _legs_like_the_ground()
+    h, w = img.shape[:2]
+    sp = cut_sprite(img, (0.0, 0.0, float(w), float(h)), None, s, "test")
+    assert sp is not None
+    assert sp.mask.shape[0] == h and sp.bgr.shape[:2] == sp.mask.shape      # not cut to the coat
+    assert sp.mask[0].any() and sp.mask[-1].any()                           # head to feet painted
+    assert sp.mask.shape[1] <= w and sp.mask[:, 0].any() and sp.mask[:, -1].any()  # width tight to it
+    # Rendered at 4 m it is a whole 1.7 m person (not stretched) and its GT box is its painted extent.
+    rs = ScenesSettings(image_width=320, image_height=240, focal_px=230.0)
+    p = sc.place_person(1, (4.0, 0.0), _level_pose(rs), sp, rs)
+    r = sc.render(np.zeros((240, 320, 3), np.uint8), np.full((240, 320), np.nan, np.float32), [p], rs)
+    (_, box), = sc.ground_truth(r, rs)
+    assert abs((box[3] - box[1]) - rs.focal_px * rs.person_height_m / 4.0) <= 1.0
+    ys, xs = np.nonzero(r.labels == 0)
+    assert abs(ys.min() - box[1]) <= 1 and abs(ys.max() + 1 - box[3]) <= 1
+    assert abs(xs.min() - box[0]) <= 1 and abs(xs.max() + 1 - box[2]) <= 1
+    # The coat's rows are painted as the coat: only the crop's own pixels are used.
+    coat = (sp.mask[30:80] > 0)
+    assert np.all(sp.bgr[30:80][coat][:, 2] > 150)
+
+
+def test_ccf_sprites_span_their_crops(shared_data, bank):
+    """Every ccf crop is a whole-person box: each sprite is as tall as its crop (128 rows)."""
+    heights = [sp.mask.shape[0] for name in bank.of_kind("target") + bank.of_kind("look_alike")
+               for sp in bank.identities[name]]
+    assert len(heights) == len(list((shared_data / "reid" / "ccf").glob("*.jpg")))
+    assert set(heights) == {128}
+    assert all(sp.mask[-1].any() for sp in bank.identities["ccf-target"])
+
+
+def test_bank_of_an_older_version_is_rebuilt(tmp_path, cfg, monkeypatch):
+    s = ScenesSettings()
+    old = SpriteBank(sources=["ccf"])
+    old.add("ccf-target", "target", [_solid_sprite(h=96)])
+    old.save(tmp_path)
+    index = json.loads((tmp_path / "index.json").read_text())
+    index["version"] = sprites_mod.BANK_VERSION - 1
+    (tmp_path / "index.json").write_text(json.dumps(index))
+    built = []
+
+    def fake_build(cfg_, s_, ccf_dir, include_vtest=True):
+        built.append(ccf_dir)
+        b = SpriteBank(sources=["ccf"])
+        b.add("ccf-target", "target", [_solid_sprite(h=128)])
+        return b
+
+    monkeypatch.setattr(sprites_mod, "build_bank", fake_build)
+    bank = sprites_mod.load_or_build_bank(cfg, s, "ccf-dir", folder=tmp_path)
+    assert built == ["ccf-dir"] and bank.identities["ccf-target"][0].mask.shape[0] == 128
+    assert sprites_mod.bank_version(tmp_path) == sprites_mod.BANK_VERSION
+    # Same version: loaded from the cache, not rebuilt.
+    sprites_mod.load_or_build_bank(cfg, s, "ccf-dir", folder=tmp_path)
+    assert built == ["ccf-dir"]
 
 
 def test_floor_depth_matches_ground_geometry():

@@ -369,3 +369,39 @@ def test_every_config_key_changes_behaviour(name):
     assert unchanged == []
     thin = dataclasses.replace(settings_for(name), min_box_px=5.0)
     assert signature(thin) != base and "frame 0" in signature(thin)[-1]
+
+
+def test_depth_sort_keeps_a_person_a_crosser_partly_hides():
+    """The defect of the benchmark scene eth-still (frames 58-59): a crosser 0.6 m nearer cuts
+    the target's detection for one frame and 3 of its 4 torso keypoints land on the crosser.
+    Positions measured without the occlusion gave the target the crosser's depth, the track
+    followed it and the depth gate turned the target's full detection away the next frame.
+    With occlusion-aware positions (``person_xyz`` over all the frame's boxes) it stays track 1."""
+    from edge_app.tracking.positions import TORSO, person_xyz
+    from edge_app.types import Intrinsics
+
+    K = Intrinsics(fx=500.0, fy=500.0, cx=320.0, cy=240.0, width=640, height=480)
+
+    def kp(*pts):
+        k = np.zeros((17, 3), np.float32)
+        for j, (x, y) in zip(TORSO, pts):
+            k[j] = (x, y, 0.9)
+        return k
+
+    tr = make_tracker(settings_for("depth_sort"))
+    target_ids = []
+    for f in range(14):
+        d = np.full((480, 640), 9.0, np.float32)
+        d[100:400, 200:280] = 5.0
+        boxes, kps = [[200.0, 100.0, 280.0, 400.0]], [kp((215, 150), (265, 150), (220, 260), (260, 260))]
+        if f == 8:
+            d[90:420, 235:325] = 4.4
+            boxes = [[200.0, 100.0, 262.0, 400.0], [235.0, 90.0, 325.0, 420.0]]
+            kps = [kp((215, 150), (250, 150), (240, 260), (255, 260)),
+                   kp((250, 140), (310, 140), (255, 280), (305, 280))]
+        b, k = np.asarray(boxes, np.float32), np.stack(kps)
+        xyz = person_xyz(b, k, d, K)
+        if f == 8:
+            assert xyz[0, 2] == pytest.approx(5.0) and xyz[1, 2] == pytest.approx(4.4)
+        target_ids.append(ids_of(tr.update(dets(f, b, kpts=k, xyz=xyz))).get(0))
+    assert target_ids == [1] * 14

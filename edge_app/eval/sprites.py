@@ -7,7 +7,11 @@ Sources (all real pixels):
 - ``bus.jpg`` / ``zidane.jpg`` (ultralytics assets): the clean people among their detections;
 - ``reid/ccf``: the target (``pNN.jpg``) and its look-alike distractors (``nNN-XX.jpg``).
 Each crop is cut with OpenCV GrabCut, seeded by the box (outside = background) and the
-keypoint skeleton (sure foreground); the sprite is the crop tight around its mask.
+keypoint skeleton (sure foreground); the sprite is the crop tight around its mask. A
+whole-person crop (the ccf crops: the image is the person's box, head at the top, feet at the
+bottom) is seeded with a sure-foreground column over its full height and keeps its full
+height: GrabCut alone lost the legs where trousers match the ground (p13: 96 of 128 rows), and
+the sprite, cut to that mask and scaled to ``person_height_m``, was a stretched, legless person.
 
 On disk (``<cache_dir>/<bank_dir>``): ``index.json`` plus one BGRA PNG per sprite (alpha =
 mask). ``load_or_build_bank`` builds it on first use; the bank is cached, never committed.
@@ -32,7 +36,8 @@ from edge_app.types import SKELETON
 
 log = logging.getLogger(__name__)
 
-BANK_VERSION = 1
+# 2: whole-person crops keep their full height (a bank of version 1 is rebuilt).
+BANK_VERSION = 2
 TARGET, LOOK_ALIKE, CROWD = "target", "look_alike", "crowd"
 # COCO keypoint indices used by the plausibility check.
 NOSE, L_SHOULDER, R_SHOULDER, L_HIP, R_HIP, L_ANKLE, R_ANKLE = 0, 5, 6, 11, 12, 15, 16
@@ -126,7 +131,12 @@ def _seed_mask(shape, box_in_roi, keypoints_in_roi, s: ScenesSettings, touch_edg
             if a in seen and b in seen:
                 cv2.line(m, tuple(int(round(v)) for v in kp[a, :2]), tuple(int(round(v)) for v in kp[b, :2]),
                          int(cv2.GC_FGD), thick)
-    if len(seen) < 2:
+    if touch_edges:
+        # The crop is the person's box: its central column runs from the head (top row) to the
+        # feet (bottom row), so that column is surely the person over the whole height.
+        cx = (x1 + x2) // 2
+        cv2.line(m, (cx, y1), (cx, y2 - 1), int(cv2.GC_FGD), thick)
+    elif len(seen) < 2:
         cx = (x1 + x2) // 2
         cv2.line(m, (cx, y1 + bh // 5), (cx, y1 + (bh * 3) // 4), int(cv2.GC_FGD), thick)
     return m
@@ -158,17 +168,28 @@ def cut_sprite(bgr: np.ndarray, box, keypoints: Optional[np.ndarray], s: ScenesS
     except cv2.error as e:
         log.debug("%s: grabCut failed (%s)", source, e)
         return None
-    fg = np.where((mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD), 255, 0).astype(np.uint8)
+    sure = mask == cv2.GC_FGD   # GrabCut never relabels sure foreground: this is the seed
+    fg = np.where(sure | (mask == cv2.GC_PR_FGD), 255, 0).astype(np.uint8)
     fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
     if n < 2:
         return None
     keep = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))  # the person is the largest blob
     fg = np.where(labels == keep, 255, 0).astype(np.uint8)
-    bx, by, bw2, bh2 = (int(v) for v in stats[keep, :4])
     fill = stats[keep, cv2.CC_STAT_AREA] / max(bw * bh, 1.0)
-    if fill < s.min_mask_fill or bh2 < 0.6 * min(bh, roi.shape[0]):
+    if fill < s.min_mask_fill:
         return None
+    if touch:
+        # A whole-person crop: the person spans it from top to bottom whatever GrabCut kept, so
+        # the sprite keeps every row (no stretching to person_height_m) and the seed column stays
+        # painted; only the width is cut to the mask.
+        fg[sure] = 255
+        cols = np.flatnonzero(fg.any(axis=0))
+        bx, bw2, by, bh2 = int(cols[0]), int(cols[-1] - cols[0] + 1), 0, roi.shape[0]
+    else:
+        bx, by, bw2, bh2 = (int(v) for v in stats[keep, :4])
+        if bh2 < 0.6 * min(bh, roi.shape[0]):
+            return None
     return Sprite(roi[by:by + bh2, bx:bx + bw2].copy(), fg[by:by + bh2, bx:bx + bw2].copy(), source)
 
 
@@ -349,6 +370,14 @@ def build_bank(cfg, s: ScenesSettings, ccf_dir: str, include_vtest: bool = True)
     return bank
 
 
+def bank_version(folder: str | Path) -> Optional[int]:
+    """The version of the bank saved in ``folder`` (None: no readable index)."""
+    try:
+        return int(json.loads((Path(folder) / "index.json").read_text()).get("version", 0))
+    except (OSError, ValueError, TypeError, AttributeError):
+        return None
+
+
 def bank_folder(cfg, s: ScenesSettings, include_vtest: bool = True) -> Path:
     name = s.bank_dir if include_vtest else f"{s.bank_dir}-small"
     return Path(os.path.expanduser(cfg.export.cache_dir)) / name
@@ -358,8 +387,10 @@ def load_or_build_bank(cfg, s: ScenesSettings, ccf_dir: str, include_vtest: bool
                        folder: Optional[str | Path] = None, rebuild: bool = False) -> SpriteBank:
     """The cached bank (built and saved on first use, or when ``rebuild``)."""
     folder = Path(folder) if folder else bank_folder(cfg, s, include_vtest)
-    if not rebuild and (folder / "index.json").exists():
+    if not rebuild and bank_version(folder) == BANK_VERSION:
         return SpriteBank.load(folder)
+    if bank_version(folder) is not None and not rebuild:
+        log.info("%s: sprite bank version %s, not %d: rebuilt", folder, bank_version(folder), BANK_VERSION)
     bank = build_bank(cfg, s, ccf_dir, include_vtest)
     bank.save(folder)
     log.info("sprite bank: %d identities in %s", len(bank.identities), folder)

@@ -23,7 +23,7 @@ import numpy as np
 from edge_app.reid.geometry import TargetGeometry, pose_from_message
 from edge_app.reid.memory import MemoryManager
 from edge_app.reid.ocbp import OnlineTrainer, OnnxScorer, Weights
-from edge_app.reid.parts import NUM_PARTS, finite_sample, part_features
+from edge_app.reid.parts import finite_sample, part_features
 from edge_app.reid.target import LOST, TargetSelectionError, TargetStateMachine  # noqa: F401 (re-export)
 from edge_app.reid.target_filter import TargetFilter
 from edge_app.types import Frame, TargetState

@@ -4,8 +4,15 @@ Depth: the median of the torso keypoints' depths (shoulders and hips above a con
 each keypoint's depth is the median of a small window around it), readings of 0, NaN, inf
 or outside ``[min_depth_m, max_depth_m]`` ignored. Without usable torso keypoints, the
 median over the box's central region (with at least ``min_valid_pixels`` readings). The
-point deprojected is the mean of the keypoints used (or the box centre) through the colour
-intrinsics. Where nothing is usable the row is NaN: never a made-up position.
+point deprojected is the mean of the confident torso keypoints inside the image (or the box
+centre) through the colour intrinsics. Where nothing is usable the row is NaN: never a made-up position.
+
+Occlusion: where two boxes overlap, the overlap's pixels belong to the nearer person, so a
+partly hidden person must not read its occluder's depth. Each person is first measured on
+the pixels no other box covers (its exclusive depth; where it has none, on all its pixels);
+a box whose person is nearer (or as near) by that measure is an occluder, and the person's
+depth is then measured with its occluders' pixels left out (NaN when nothing else is left).
+The nearest person of an overlap keeps every pixel of its box.
 """
 from __future__ import annotations
 
@@ -17,6 +24,7 @@ from edge_app.tracking.settings import PositionSettings
 from edge_app.types import KEYPOINT_NAMES, Intrinsics
 
 TORSO = tuple(KEYPOINT_NAMES.index(n) for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip"))
+NO_BLOCKERS = np.zeros((0, 4))
 
 
 def _valid(values: np.ndarray, s: PositionSettings) -> np.ndarray:
@@ -24,54 +32,79 @@ def _valid(values: np.ndarray, s: PositionSettings) -> np.ndarray:
     return v[(v >= s.min_depth_m) & (v <= s.max_depth_m) & (v > 0)]
 
 
-def _window(depth, x, y, half):
+def _region(depth, r0, r1, c0, c1, blockers, s: PositionSettings) -> np.ndarray:
+    """Valid depths of ``depth[r0:r1, c0:c1]`` outside every ``blockers`` box (depth pixels,
+    x1 y1 x2 y2; a pixel is covered when its centre is inside)."""
     h, w = depth.shape
-    xi, yi = int(round(x)), int(round(y))
-    if not (0 <= xi < w and 0 <= yi < h):
-        return depth[0:0, 0:0]
-    return depth[max(0, yi - half):yi + half + 1, max(0, xi - half):xi + half + 1]
+    r0, r1, c0, c1 = max(0, r0), min(h, r1), max(0, c0), min(w, c1)
+    if r1 <= r0 or c1 <= c0:
+        return depth[0:0, 0:0].ravel()
+    patch = depth[r0:r1, c0:c1]
+    if len(blockers):
+        ys = np.arange(r0, r1) + 0.5
+        xs = np.arange(c0, c1) + 0.5
+        in_y = (ys[None, :] >= blockers[:, 1:2]) & (ys[None, :] < blockers[:, 3:4])   # [B, rows]
+        in_x = (xs[None, :] >= blockers[:, 0:1]) & (xs[None, :] < blockers[:, 2:3])   # [B, cols]
+        covered = np.einsum("br,bc->rc", in_y.astype(np.uint8), in_x.astype(np.uint8)) > 0
+        patch = patch[~covered]
+    return _valid(patch.ravel(), s)
 
 
-def _torso_depth(kpts, depth, scale, s: PositionSettings):
+def _torso_depth(kpts, depth, scale, blockers, s: PositionSettings):
     """``(z, u, v)`` from torso keypoints, or None."""
     zs, us, vs = [], [], []
+    half = s.keypoint_window_px
     for k in TORSO:
         x, y, conf = kpts[k]
         if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(conf)) or conf <= s.keypoint_conf_threshold:
             continue
-        v = _valid(_window(depth, x * scale[0], y * scale[1], s.keypoint_window_px).ravel(), s)
+        xi, yi = int(round(x * scale[0])), int(round(y * scale[1]))
+        if not (0 <= xi < depth.shape[1] and 0 <= yi < depth.shape[0]):
+            continue
+        # The keypoint is the pose model's estimate of the joint even where its pixels read
+        # nothing or belong to an occluder: it places the person; only readings give depth.
+        us.append(x)
+        vs.append(y)
+        v = _region(depth, yi - half, yi + half + 1, xi - half, xi + half + 1, blockers, s)
         if v.size:
             zs.append(np.median(v))
-            us.append(x)
-            vs.append(y)
     if not zs:
         return None
     return float(np.median(zs)), float(np.mean(us)), float(np.mean(vs))
 
 
-def _box_depth(box, depth, scale, s: PositionSettings):
+def _box_depth(box, depth, scale, blockers, s: PositionSettings):
     """``(z, u, v)`` from the central part of the box, or None."""
     x1, y1, x2, y2 = (float(b) for b in box)
     u, v = (x1 + x2) / 2, (y1 + y2) / 2
     hw, hh = (x2 - x1) * s.box_center_fraction / 2, (y2 - y1) * s.box_center_fraction / 2
-    h, w = depth.shape
-    c0 = max(0, int(np.floor((u - hw) * scale[0])))
-    c1 = min(w, int(np.ceil((u + hw) * scale[0])))
-    r0 = max(0, int(np.floor((v - hh) * scale[1])))
-    r1 = min(h, int(np.ceil((v + hh) * scale[1])))
-    if c1 <= c0 or r1 <= r0:
-        return None
-    vals = _valid(depth[r0:r1, c0:c1].ravel(), s)
+    vals = _region(depth, int(np.floor((v - hh) * scale[1])), int(np.ceil((v + hh) * scale[1])),
+                   int(np.floor((u - hw) * scale[0])), int(np.ceil((u + hw) * scale[0])), blockers, s)
     if vals.size < s.min_valid_pixels:
         return None
     return float(np.median(vals)), u, v
+
+
+def _measure(i, boxes, keypoints, depth, scale, blockers, s):
+    found = _torso_depth(keypoints[i], depth, scale, blockers, s) if keypoints is not None else None
+    return found if found is not None else _box_depth(boxes[i], depth, scale, blockers, s)
+
+
+def _overlaps(boxes: np.ndarray) -> np.ndarray:
+    """``[N, N]`` bool: boxes i and j (i != j) share some area."""
+    ix = np.minimum(boxes[:, None, 2], boxes[None, :, 2]) - np.maximum(boxes[:, None, 0], boxes[None, :, 0])
+    iy = np.minimum(boxes[:, None, 3], boxes[None, :, 3]) - np.maximum(boxes[:, None, 1], boxes[None, :, 1])
+    out = (ix > 0) & (iy > 0)
+    np.fill_diagonal(out, False)
+    return out
 
 
 def person_xyz(boxes: np.ndarray, keypoints: Optional[np.ndarray], depth: Optional[np.ndarray],
                intrinsics: Optional[Intrinsics], settings: PositionSettings | None = None) -> np.ndarray:
     """Camera-frame ``[N, 3]`` metres (OpenCV axes) of each person; NaN rows where unknown.
 
-    ``boxes`` are colour-image x1 y1 x2 y2, ``keypoints [N, 17, 3]`` (x, y, conf) or None,
+    ``boxes`` are colour-image x1 y1 x2 y2 of every person in the frame (the others' boxes
+    decide who hides whom: see the module doc), ``keypoints [N, 17, 3]`` (x, y, conf) or None,
     ``depth`` float metres aligned to the colour image (it may have another resolution:
     pixel coordinates are scaled by ``depth.shape / (intrinsics.height, intrinsics.width)``).
     """
@@ -86,12 +119,22 @@ def person_xyz(boxes: np.ndarray, keypoints: Optional[np.ndarray], depth: Option
     if keypoints is not None and np.asarray(keypoints).shape[:1] != (len(boxes),):
         raise ValueError(f"keypoints have {np.asarray(keypoints).shape[0]} rows for {len(boxes)} boxes")
     scale = (depth.shape[1] / intrinsics.width, depth.shape[0] / intrinsics.height)
-    for i, box in enumerate(boxes):
-        if not np.isfinite(box).all():
-            continue
-        found = _torso_depth(keypoints[i], depth, scale, s) if keypoints is not None else None
-        if found is None:
-            found = _box_depth(box, depth, scale, s)
+    ok = np.isfinite(boxes).all(axis=1)
+    in_depth = boxes * np.array([scale[0], scale[1], scale[0], scale[1]])
+    overlap = _overlaps(np.where(ok[:, None], boxes, 0.0)) & ok[:, None] & ok[None, :]
+    # Pass 1: who is nearer, from each person's own (unshared) pixels.
+    ref = np.full(len(boxes), np.nan)
+    for i in np.flatnonzero(overlap.any(axis=1)):
+        found = _measure(i, boxes, keypoints, depth, scale, in_depth[overlap[i]], s) \
+            or _measure(i, boxes, keypoints, depth, scale, NO_BLOCKERS, s)
+        if found is not None:
+            ref[i] = found[0]
+    # Pass 2: each person measured without the pixels of the boxes in front of it.
+    for i in np.flatnonzero(ok):
+        # A tie hides the overlap from both (it may be the occluded one reading its occluder);
+        # NaN compares false: a person of unknown depth occludes no one.
+        occluders = overlap[i] & (ref <= ref[i])
+        found = _measure(i, boxes, keypoints, depth, scale, in_depth[occluders], s)
         if found is None:
             continue
         z, u, v = found
