@@ -69,9 +69,9 @@ Changes, each from the method, the paper, units or a defect (no search on these 
   near the camera whose box is clipped by the image bottom (the clipped bottom is not the foot
   point, so D_gp and D_h see two people side by side): a window and image-space-grouping limit, not
   a code bug.
-- After (this table): depth_sort target success eth still 0.947, eth following 0.932, hotel still
-  0.947, hotel following 1.000, zara01 still 0.638, zara01 following 1.000; two of six scenes meet
-  0.97. What is left (table above): eth/hotel still lose 4 frames each at the second crossing, a
+- After (the table of that run; follow-up 2 below changed the scenes): depth_sort target
+  success eth still 0.947, eth following 0.932, hotel still 0.947, hotel following 1.000,
+  zara01 still 0.638, zara01 following 1.000; two of six scenes met 0.97. What was left: eth/hotel still lose 4 frames each at the second crossing, a
   new track (3 frames unreported + 1 frame of re-ID latency). In eth still the crosser's body cuts
   the target's detection at frame 58 (IoU 0.56 with the truth), the track is updated with that
   box and depth and misses the full detection at 59 (hotel still: same frames, not traced). eth following: 5 detector misses (frames 70-74) on the ccf
@@ -84,6 +84,35 @@ Changes, each from the method, the paper, units or a defect (no search on these 
 - hotel following and zara01 following had identical target rows: the following camera keeps the
   target at the same image place at the same size and it wears the same 14 crops in order, on the
   same floor; only the other people differ.
+
+## Follow-up 2: whole-person sprites and occlusion-aware depth (this table)
+
+- eval.sprites (defect): GrabCut dropped the lower legs of nearly every ccf crop (95-119 of 128
+  rows kept, not only p13: dark trousers on a dark street), and the sprite, cut to the mask, was
+  stretched to 1.7 m. A ccf crop is a whole-person box: it is now seeded with a sure-foreground
+  column over its full height and keeps all 128 rows (width still cut to the mask); the bank is
+  version 2 and a version-1 cache is rebuilt. This changes every scene (target, look-alikes and
+  crossers are ccf sprites): narrower, unstretched people, so occlusions, hidden frames and
+  windows differ from the previous table; before/after are not the same frames.
+- tracking.positions (defect): a person's depth is measured without the pixels of the boxes in
+  front of it (who is nearer: each person's depth on the pixels no other box covers), and the
+  deprojected point is the mean of all confident torso keypoints (not only those with a reading).
+- depth_sort + OCBP target success, before -> after: eth still 0.947 -> 1.000, eth following
+  0.932 -> 0.895, hotel still 0.947 -> 1.000, hotel following 1.000 -> 1.000, zara01 still
+  0.638 -> 0.607, zara01 following 1.000 -> 1.000 (four of six meet 0.97). Group F1 vs exact-box
+  F1, before -> after: eth still 0.000/0.000 -> 0.000/0.000, eth following 0.500/0.889 ->
+  0.600/0.842, hotel still 0.000/0.250 -> 0.316/0.235, hotel following undefined, zara01 still
+  0.533/0.900 -> 0.697/0.885, zara01 following 0.820/0.772 -> 0.689/0.776.
+- Which change did what (depth_sort rerun on these scenes with the previous positions.py, one
+  run each): eth still 0.949 (frames 46-49 lost at the first crossing; the target's track read
+  1.97 m, between its 2.52 m and the crosser's 1.42 m, at frame 56) vs 1.000 with the fix; hotel
+  still 1.000 and eth following 0.895 either way (their changes come from the new scenes).
+- eth following now: no detector miss on the target (frames 70-74 before); 8 frames lost at the
+  two crossings (45-48, 59-62), each a new track (3 frames unreported + 1 of re-ID). At 43 the
+  target's coasting track took a low-score (0.26) partial detection while the target was hidden
+  and drifted off it; at 58 its track took the crosser's own detection (0.79 m vs 1.44 m, inside
+  the gate after a coast). zara01 still: 20 detector misses on the far, small target (frames 40, 45,
+  47-64).
 """
 
 
