@@ -52,7 +52,8 @@ def osnet_checkpoint(arch: str, path: Path) -> Path:
 
 def export_models(tmp: Path, threads: int) -> dict:
     """{label: (models_dir, cfg)}; MobileNetV2 from the packaged weights, OSNets from checkpoints."""
-    from export.reid_cnn import export_reid_cnn, merge_manifest_entries
+    from export.manifest_entry import merge_manifest_entries
+    from export.reid_cnn import export_reid_cnn
 
     def export(cfg, models_dir: Path) -> Path:
         merge_manifest_entries(models_dir, export_reid_cnn(cfg, models_dir))   # cached when up to date

@@ -1,18 +1,17 @@
-"""Manifest entries for exported ONNX files (names, shapes, dtypes read from the file)."""
+"""Manifest entries for exported ONNX files, and merging them into models/manifest.json."""
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
-from edge_app.inference.manifest import sha256_file
+from edge_app.inference.manifest import load_manifest, manifest_path, sha256_file, write_manifest
 
 _DTYPES = {1: "float32", 10: "float16", 7: "int64", 6: "int32", 9: "bool"}
 
 
-def io_spec(path: Path) -> tuple:
-    """``(inputs, outputs)`` as lists of {name, shape, dtype}; symbolic dims keep their names."""
-    import onnx
-
-    model = onnx.load(str(path), load_external_data=False)
+def io_spec(model) -> tuple:
+    """``(inputs, outputs)`` of an ONNX ModelProto as lists of {name, shape, dtype};
+    symbolic dims keep their names; initializers listed as inputs are left out."""
 
     def spec(values):
         out = []
@@ -27,9 +26,46 @@ def io_spec(path: Path) -> tuple:
 
 
 def entry_for(path: Path, models_dir: Path, precision: str, common: dict) -> dict:
-    inputs, outputs = io_spec(path)
+    import onnx
+
+    inputs, outputs = io_spec(onnx.load(str(path), load_external_data=False))
     entry = {"name": common["name"], "precision": precision, "file": str(Path(path).relative_to(models_dir)),
              "sha256": sha256_file(path), "bytes": Path(path).stat().st_size,
              "inputs": inputs, "outputs": outputs}
     entry.update({k: v for k, v in common.items() if k != "name"})
     return entry
+
+
+def merge_manifest_entries(models_dir: str | Path, entries: list) -> Path:
+    """Replace the (name, precision) entries of ``entries`` in models/manifest.json, keep the rest."""
+    models_dir = Path(models_dir)
+    models_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        manifest = load_manifest(models_dir)
+    except Exception:  # noqa: BLE001 - missing or unreadable manifest: start a fresh one
+        manifest = {"models": []}
+    keys = {(e["name"], e["precision"]) for e in entries}
+    kept = [m for m in manifest.get("models", []) if (m.get("name"), m.get("precision")) not in keys]
+    return write_manifest(models_dir, dict(manifest, models=kept + list(entries),
+                                           written=time.strftime("%Y-%m-%dT%H:%M:%S")))
+
+
+def cached_entries(models_dir: Path, name: str, source_sha256: str | None, meta_match: dict) -> list | None:
+    """The manifest's entries of ``name`` if both files exist, match their sha256, come from the
+    same weights and were exported with the same ``meta_match`` settings; else None."""
+    if not manifest_path(models_dir).exists():
+        return None
+    try:
+        models = load_manifest(models_dir).get("models", [])
+    except Exception:  # noqa: BLE001
+        return None
+    found = [m for m in models if m.get("name") == name]
+    if sorted(m.get("precision") for m in found) != ["fp16", "fp32"]:
+        return None
+    for m in found:
+        f = models_dir / m.get("file", "")
+        src = m.get("source") or {}
+        if (not f.exists() or sha256_file(f) != m.get("sha256") or src.get("sha256") != source_sha256
+                or any(m.get(k) != v for k, v in meta_match.items())):
+            return None
+    return found

@@ -18,7 +18,9 @@ import numpy as np
 from edge_app.inference.manifest import sha256_file
 from edge_app.reid import ocbp
 from edge_app.reid.parts import NUM_PARTS
-from export.reid_cnn import _io_spec, cached_entries, embedder_spec, merge_manifest_entries, to_fp16
+from export.fp16 import to_fp16_model
+from export.manifest_entry import cached_entries, io_spec, merge_manifest_entries
+from export.reid_cnn import embedder_spec
 
 log = logging.getLogger(__name__)
 
@@ -100,7 +102,7 @@ def export_ocbp(cfg, models_dir: Path, in_dim: int | None = None) -> list:
                                         "probability": {0: "batch"}})
     fp32 = onnx.load_from_string(buf.getvalue())
     onnx.checker.check_model(fp32)
-    fp16 = to_fp16(fp32)
+    fp16 = to_fp16_model(fp32)
 
     ref = ocbp.sigmoid(ocbp.forward(params, feats, vis, s.heads))
     feed = {"parts": feats, "visibility": vis, **params}
@@ -112,7 +114,7 @@ def export_ocbp(cfg, models_dir: Path, in_dim: int | None = None) -> list:
     for prec, m in (("fp32", fp32), ("fp16", fp16)):
         file = f"{MODEL_NAME}.{prec}.onnx"
         onnx.save(m, str(models_dir / file))
-        inputs, outputs = _io_spec(m)
+        inputs, outputs = io_spec(m)
         entry = {"name": MODEL_NAME, "precision": prec, "file": file, "sha256": sha256_file(models_dir / file),
                  "source": None, "inputs": inputs, "outputs": outputs, "weights_as_inputs": names, **meta,
                  "numpy_parity": {"max_abs_probability_dev": float(np.abs(out[prec] - ref).max())}}

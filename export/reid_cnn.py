@@ -26,7 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from edge_app.config import ConfigError
-from edge_app.inference.manifest import load_manifest, manifest_path, sha256_file, write_manifest
+from edge_app.inference.manifest import sha256_file
+from export.fp16 import separate_outputs, to_fp16_model
+from export.manifest_entry import cached_entries, io_spec, merge_manifest_entries
 from export.weights import extract_checked, wheel_member
 
 log = logging.getLogger(__name__)
@@ -216,87 +218,10 @@ def parity_crops(cfg, height: int, width: int) -> np.ndarray:
     return np.ascontiguousarray(np.stack(out).astype(np.float32))
 
 
-def _io_spec(model) -> tuple:
-    def spec(values):
-        out = []
-        for v in values:
-            t = v.type.tensor_type
-            shape = [d.dim_param if d.dim_param else d.dim_value for d in t.shape.dim]
-            out.append({"name": v.name, "shape": shape,
-                        "dtype": {1: "float32", 10: "float16", 7: "int64", 9: "bool"}.get(t.elem_type, str(t.elem_type))})
-        return out
-    return spec(model.graph.input), spec(model.graph.output)
-
-
-def separate_outputs(model) -> None:
-    """Give every graph output that other nodes also read its own Identity node.
-
-    onnxconverter-common's keep_io_types casts a graph output back to float32 under its
-    own name; a node that also reads that tensor then gets float32 where it was typed
-    float16 and the FP16 model fails to load."""
-    import onnx
-
-    g = model.graph
-    read = {i for n in g.node for i in n.input}
-    for out in g.output:
-        if out.name in read:
-            inner = out.name + "_inner"
-            for n in g.node:
-                n.output[:] = [inner if o == out.name else o for o in n.output]
-                n.input[:] = [inner if i == out.name else i for i in n.input]
-            g.node.append(onnx.helper.make_node("Identity", [inner], [out.name], name=out.name + "_out"))
-
-
-def to_fp16(model_fp32):
-    """FP16 copy with float32 inputs/outputs (value_info cleared: stale FP32 shapes break loading)."""
-    import onnx
-    from onnxconverter_common import float16
-
-    m = onnx.ModelProto()
-    m.CopyFrom(model_fp32)
-    del m.graph.value_info[:]
-    separate_outputs(m)
-    return float16.convert_float_to_float16(m, keep_io_types=True)
-
-
 def cosine_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a = a / np.linalg.norm(a, axis=1, keepdims=True)
     b = b / np.linalg.norm(b, axis=1, keepdims=True)
     return 1.0 - np.sum(a * b, axis=1)
-
-
-def merge_manifest_entries(models_dir: str | Path, entries: list) -> Path:
-    """Replace the (name, precision) entries of ``entries`` in models/manifest.json, keep the rest."""
-    models_dir = Path(models_dir)
-    models_dir.mkdir(parents=True, exist_ok=True)
-    try:
-        manifest = load_manifest(models_dir)
-    except Exception:  # noqa: BLE001 - missing or unreadable manifest: start a fresh one
-        manifest = {"models": []}
-    keys = {(e["name"], e["precision"]) for e in entries}
-    kept = [m for m in manifest.get("models", []) if (m.get("name"), m.get("precision")) not in keys]
-    return write_manifest(models_dir, dict(manifest, models=kept + list(entries)))
-
-
-def cached_entries(models_dir: Path, name: str, source_sha256: str | None, meta_match: dict) -> list | None:
-    """The manifest's entries of ``name`` if both files exist, match their sha256, come from the
-    same weights and were exported with the same ``meta_match`` settings; else None."""
-    if not manifest_path(models_dir).exists():
-        return None
-    try:
-        models = load_manifest(models_dir).get("models", [])
-    except Exception:  # noqa: BLE001
-        return None
-    found = [m for m in models if m.get("name") == name]
-    if sorted(m.get("precision") for m in found) != ["fp16", "fp32"]:
-        return None
-    for m in found:
-        f = models_dir / m.get("file", "")
-        src = m.get("source") or {}
-        if (not f.exists() or sha256_file(f) != m.get("sha256") or src.get("sha256") != source_sha256
-                or any(m.get(k) != v for k, v in meta_match.items())):
-            return None
-    return found
 
 
 def reid_model_name(cfg) -> str:
@@ -348,7 +273,7 @@ def export_reid_cnn(cfg, models_dir: Path) -> list:
     fp32 = onnx.load_from_string(buf.getvalue())
     separate_outputs(fp32)
     onnx.checker.check_model(fp32)
-    fp16 = to_fp16(fp32)
+    fp16 = to_fp16_model(fp32)
 
     crops = parity_crops(cfg, h, w)
     with torch.no_grad():
@@ -368,7 +293,7 @@ def export_reid_cnn(cfg, models_dir: Path) -> list:
     for prec, m in (("fp32", fp32), ("fp16", fp16)):
         file = f"{name}.{prec}.onnx"
         onnx.save(m, str(models_dir / file))
-        inputs, outputs = _io_spec(m)
+        inputs, outputs = io_spec(m)
         entry = {"name": name, "precision": prec, "file": file,
                  "sha256": sha256_file(models_dir / file), "source": source,
                  "inputs": inputs, "outputs": outputs, "opset": cfg.export.opset,
