@@ -146,7 +146,9 @@ def _match_deviation(a, b) -> tuple:
 
     if len(a) == 0 or len(b) == 0:
         return 0.0, 0.0, 0
-    iou = _iou(a.boxes, b.boxes)
+    from edge_app.tracking.assignment import iou_matrix
+
+    iou = iou_matrix(a.boxes, b.boxes)
     rows, cols = linear_sum_assignment(-iou)
     keep = iou[rows, cols] > 0.5
     rows, cols = rows[keep], cols[keep]
@@ -158,10 +160,3 @@ def _match_deviation(a, b) -> tuple:
     kpt = float(np.abs(ka[..., :2] - kb[..., :2])[visible].max()) if visible.any() else 0.0
     return box, kpt, int(len(rows))
 
-
-def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    lt = np.maximum(a[:, None, :2], b[None, :, :2])
-    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.prod(np.clip(rb - lt, 0, None), axis=2)
-    area = lambda x: np.prod(x[:, 2:] - x[:, :2], axis=1)  # noqa: E731
-    return inter / (area(a)[:, None] + area(b)[None, :] - inter + 1e-9)

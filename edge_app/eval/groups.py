@@ -22,6 +22,7 @@ from edge_app.config import Config
 from edge_app.groups.detect import components, metric_adjacency
 from edge_app.groups.pipeline import GroupPipeline
 from edge_app.types import Track
+from edge_app.tracking.assignment import iou_matrix as box_iou
 
 if not hasattr(np, "asfarray"):
     # motmetrics 1.4.0 (the newest release) still calls np.asfarray, removed in NumPy 2.
@@ -51,19 +52,6 @@ def count_group_matches(detected: Sequence[Iterable[int]], truth: Sequence[Itera
     ok = np.array([[groups_match(d, t, threshold) for t in truth] for d in detected], dtype=float)
     rows, cols = linear_sum_assignment(-ok)
     return int(ok[rows, cols].sum())
-
-
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of every box in ``a`` [N, 4] with every box in ``b`` [M, 4] (x1 y1 x2 y2)."""
-    a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
-    b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
-    lt = np.maximum(a[:, None, :2], b[None, :, :2])
-    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.prod(np.clip(rb - lt, 0.0, None), axis=2)
-    area_a = np.prod(a[:, 2:] - a[:, :2], axis=1)
-    area_b = np.prod(b[:, 2:] - b[:, :2], axis=1)
-    union = area_a[:, None] + area_b[None, :] - inter
-    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
 
 
 def count_box_matches(det_boxes: np.ndarray, true_boxes: np.ndarray, threshold: float) -> int:

@@ -15,7 +15,7 @@ from typing import Optional
 import cv2
 import numpy as np
 
-from edge_app.sources.base import FrameSource, SourceError, check_image
+from edge_app.sources.base import FrameSource, SourceError, check_image, depth_to_metres
 from edge_app.sources.settings import SourceSettings
 from edge_app.types import Frame, Intrinsics
 
@@ -171,8 +171,7 @@ class RecordingSource(FrameSource):
             if DEPTH in parts:
                 raw = cv2.imdecode(np.frombuffer(parts[DEPTH], np.uint8), cv2.IMREAD_UNCHANGED)
                 if raw is not None and raw.dtype == np.uint16 and raw.shape == bgr.shape[:2]:
-                    depth = raw.astype(np.float32) * np.float32(info.get("depth_scale", DEPTH_UNIT_M))
-                    depth[raw == 0] = np.nan
+                    depth = depth_to_metres(raw, info.get("depth_scale", DEPTH_UNIT_M))
             intr = Intrinsics.from_dict(info["intrinsics"]) if info.get("intrinsics") else None
             self.delivered += 1
             t_rec = float(info["t"])
