@@ -64,18 +64,8 @@ class DepthSortTracker:
         self._last_t = None
 
     def _predict(self):
-        st = self._store
-        if not len(st):
-            return
-        st.mean[st.mean[:, 8] + st.mean[:, 2] <= 0, 8] = 0.0
-        st.mean, st.cov = self.kf.predict(st.mean, st.cov, self._Q)
-        for r in st.records:
-            r.age += 1
-            if r.time_since_update > 0:
-                r.hit_streak = 0
-            r.time_since_update += 1
-            r.det_index = None
-        st.keep(np.isfinite(st.mean).all(axis=1))
+        # state index 2 is the box area s, 8 its velocity
+        self._store.predict_sort_style(self.kf, self._Q, area=2, area_velocity=8)
 
     def _frame_period(self, frame: Frame | None) -> float:
         dt = self.settings.frame_period_s

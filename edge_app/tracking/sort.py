@@ -44,19 +44,8 @@ class SortTracker:
         self._frame_count = 0
 
     def _predict(self):
-        st = self._store
-        if not len(st):
-            return
-        # An area about to turn negative stops shrinking (SORT).
-        st.mean[st.mean[:, 6] + st.mean[:, 2] <= 0, 6] = 0.0
-        st.mean, st.cov = self.kf.predict(st.mean, st.cov, self._Q)
-        for r in st.records:
-            r.age += 1
-            if r.time_since_update > 0:
-                r.hit_streak = 0
-            r.time_since_update += 1
-            r.det_index = None
-        st.keep(np.isfinite(st.mean).all(axis=1))
+        # state index 2 is the box area s, 6 its velocity
+        self._store.predict_sort_style(self.kf, self._Q, area=2, area_velocity=6)
 
     def update(self, detections: Detections, frame: Frame | None = None) -> list[Track]:
         validate_detections(detections, self.min_box_px)

@@ -68,6 +68,21 @@ class TrackStore:
     def clear(self):
         self.keep(np.zeros(len(self.records), dtype=bool))
 
+    def predict_sort_style(self, kf, Q, area: int, area_velocity: int):
+        """SORT's predict step for every track: an area about to turn negative stops
+        shrinking, ages advance, a missed frame ends the hit streak, diverged states go."""
+        if not len(self):
+            return
+        self.mean[self.mean[:, area_velocity] + self.mean[:, area] <= 0, area_velocity] = 0.0
+        self.mean, self.cov = kf.predict(self.mean, self.cov, Q)
+        for r in self.records:
+            r.age += 1
+            if r.time_since_update > 0:
+                r.hit_streak = 0
+            r.time_since_update += 1
+            r.det_index = None
+        self.keep(np.isfinite(self.mean).all(axis=1))
+
 
 def make_track(rec: TrackRecord, box: np.ndarray, velocity: np.ndarray,
                embedding: Optional[np.ndarray] = None) -> Track:
