@@ -84,8 +84,8 @@ tracking:
     gate_probability: 0.95  # chi-square quantile gating the (x, z) Mahalanobis distance (2 dof; 0.95 -> 5.99) [source: OCBP paper]
     position_std_m: 0.15  # measurement noise of a person's camera-frame x and z (m) [source: chosen here (depth-camera noise at 2-4 m)]
     position_init_std_m: 0.3  # initial std of a new track's x and z (m) [source: chosen here]
-    velocity_init_std_m: 1.0  # initial std of a new track's x and z velocity (m/frame) [source: chosen here]
-    process_std_m: 0.1  # random-walk noise of the (x, z) velocity per frame (m/frame) [source: chosen here (walking people at 5 Hz)]
+    velocity_init_std_mps: 1.4  # initial std of a new track's x and z velocity (m/s) [source: pedestrian walking speed, about 1.3-1.4 m/s (Weidmann 1993)]
+    process_accel_mps2: 1.0  # white-noise acceleration of a person's x and z (m/s^2); per-frame noise follows the frame period [source: same person-motion model as reid.target.process_accel]
     frame_period_s: 0.2  # seconds per frame used for velocities in m/s when frames carry no time stamps [source: main loop rate (5 Hz)]
   # DeepSORT-style appearance tracker (REGROUP step 2)
   appearance:

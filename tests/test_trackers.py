@@ -244,6 +244,40 @@ def test_coasting_track_is_not_taken_by_a_person_at_another_depth(name_):
         assert 1 not in occluder and set(target) == {1}
 
 
+def _fast_crosser(tr, frame_t=0.2, n=12):
+    """A person 1 m from the camera walks across at 1.5 m/s while another stands 3 m away.
+    At 5 Hz the walker moves 0.3 m = 150 px a frame, more than its 100 px box: consecutive
+    boxes do not overlap. Returns the walker's reported id per frame."""
+    ids = []
+    for f in range(n):
+        x = -1.2 + 0.3 * f * frame_t / 0.2
+        walker = box(320 + 500 * x, 240, 100, 340)
+        out = ids_of(tr.update(dets(f, [walker, box(200, 240, 40, 120)], xyz=[[x, 0.0, 1.0], [-0.7, 0.0, 3.0]]),
+                               Frame(index=f, t=f * frame_t, bgr=None)))
+        ids.append(out.get(0))
+    return ids
+
+
+def test_depth_sort_follows_a_near_walker_whose_boxes_do_not_overlap():
+    """Where both have a position the (x, z) gate decides, not the IoU threshold: SORT
+    starts a new track every frame, depth_sort keeps one id."""
+    walker = _fast_crosser(make_tracker(settings_for("depth_sort")))
+    assert walker[:3] == [1, 1, 1] and set(walker) == {1}
+    sort_ids = _fast_crosser(make_tracker(settings_for("sort")))
+    assert len({i for i in sort_ids if i is not None}) >= 3
+
+
+def test_depth_sort_motion_noise_is_per_second_not_per_frame():
+    """The same walk sampled at 10 Hz: positions move half as far per frame; with the noise
+    derived from the frame period the gate still holds the walker (one id)."""
+    walker = _fast_crosser(make_tracker(settings_for("depth_sort")), frame_t=0.1, n=24)
+    assert set(walker) == {1}
+    tr = make_tracker(settings_for("depth_sort"))
+    q5, q10 = tr._process_noise(0.2), tr._process_noise(0.1)
+    # velocity (m/frame) noise scales with dt^2: a 1 m/s^2 push over 0.2 s is 0.04 m/frame
+    assert np.isclose(np.sqrt(q5[9, 9]), 0.04) and np.isclose(np.sqrt(q10[9, 9]), 0.01)
+
+
 def test_appearance_embedding_is_best_gallery_match_and_gallery_is_bounded():
     rng = np.random.default_rng(1)
     s = settings_for("appearance", gallery_budget=5)
@@ -347,8 +381,8 @@ PERTURB = {
     "sort": {"max_age": 4, "min_hits": 1, "iou_threshold": 0.9},
     "depth_sort": {"max_age_s": 0.4, "min_hits": 1, "keep_confirmed": False, "iou_threshold": 0.9,
                    "gate_probability": 0.6,
-                   "position_std_m": 0.02, "position_init_std_m": 3.0, "velocity_init_std_m": 0.01,
-                   "process_std_m": 0.5, "frame_period_s": 0.04},
+                   "position_std_m": 0.02, "position_init_std_m": 3.0, "velocity_init_std_mps": 0.05,
+                   "process_accel_mps2": 12.5, "frame_period_s": 0.04},
     "bytetrack": {"high_threshold": 0.8, "low_threshold": 0.4, "new_track_threshold": 0.9,
                   "first_iou_threshold": 0.6, "second_iou_threshold": 0.95, "unconfirmed_iou_threshold": 0.7,
                   "fuse_score": False, "max_lost": 2, "std_weight_position": 0.2,

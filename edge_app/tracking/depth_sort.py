@@ -2,10 +2,15 @@
 
 State ``[u v s r x z | u' v' s' x' z']`` (11-D), constant velocity. Cost of pairing a
 detection with a track is ``-IoU + d^2`` where ``d^2`` is the squared Mahalanobis distance
-of the measured ``(x, z)`` to the track's, and a pair is allowed only with IoU at least
-``iou_threshold`` and ``d^2`` inside the chi-square gate (2 dof). A person without a
-position (``xyz`` NaN: no depth) or a track that never had one is associated on IoU alone,
-as plain SORT; a track gets its (x, z) from its first detection that has one.
+of the measured ``(x, z)`` to the track's; where both have a position the pair is allowed
+when ``d^2`` is inside the chi-square gate (2 dof), whatever the IoU (at 5 Hz a near person
+walking across moves more than a box width per frame, and a person half hidden by a nearer
+one is detected with a cut box: there IoU says little, the 3-D position does). A person
+without a position (``xyz`` NaN: no depth) or a track that never had one is associated on
+IoU alone (at least ``iou_threshold``), as plain SORT; a track gets its (x, z) from its
+first detection that has one. The (x, z) motion noise is physical: white-noise
+acceleration (m/s^2) and an initial velocity spread (m/s), turned into per-frame noise with
+the current frame period.
 Reporting follows SORT: a track is reported when matched and confirmed (``min_hits``
 consecutive hits after its first frame), and during the first ``min_hits`` frames of a run
 every matched track is. With ``keep_confirmed`` a confirmed track stays confirmed through a
@@ -44,17 +49,24 @@ class DepthSortTracker:
         self.kf = KalmanFilter(*constant_velocity_model(6, (0, 1, 2, 4, 5)))
         self.gate = chi2_gate(POSITION_DOF, s.gate_probability)
         p2 = s.position_std_m ** 2
-        q2 = s.process_std_m ** 2
         self._R = np.diag(np.r_[SORT_MEASUREMENT_VAR, p2, p2])
         self._R_box = self._R[:4, :4]
         self._R_xz = self._R[4:, 4:]
         self._H_box = self.kf.H[:4]
         self._H_xz = self.kf.H[4:]
-        pi2, vi2 = s.position_init_std_m ** 2, s.velocity_init_std_m ** 2
-        self._P0 = np.diag(np.r_[SORT_INITIAL_VAR[:4], pi2, pi2, SORT_INITIAL_VAR[4:], vi2, vi2])
-        # Velocity random walk; the position takes the (dt^2 / 2)^2 = 1/4 share of it (dt = 1 frame).
-        self._Q = np.diag(np.r_[SORT_PROCESS_VAR[:4], q2 / 4, q2 / 4, SORT_PROCESS_VAR[4:], q2, q2])
+        self._pi2 = s.position_init_std_m ** 2
         self.reset()
+
+    def _initial_cov(self, dt: float) -> np.ndarray:
+        """New track's covariance; velocities are in m per frame of period ``dt``."""
+        vi2 = (self.settings.velocity_init_std_mps * dt) ** 2
+        return np.diag(np.r_[SORT_INITIAL_VAR[:4], self._pi2, self._pi2, SORT_INITIAL_VAR[4:], vi2, vi2])
+
+    def _process_noise(self, dt: float) -> np.ndarray:
+        """White-noise acceleration ``a`` over one frame: the velocity (m/frame) changes by
+        ``a dt^2``, the position by half that (diagonal form, as SORT's box noise)."""
+        q2 = (self.settings.process_accel_mps2 * dt * dt) ** 2
+        return np.diag(np.r_[SORT_PROCESS_VAR[:4], q2 / 4, q2 / 4, SORT_PROCESS_VAR[4:], q2, q2])
 
     def reset(self):
         """Forget every track; the next track is id 1 again."""
@@ -63,9 +75,9 @@ class DepthSortTracker:
         self._frame_count = 0
         self._last_t = None
 
-    def _predict(self):
+    def _predict(self, dt: float):
         # state index 2 is the box area s, 8 its velocity
-        self._store.predict_sort_style(self.kf, self._Q, area=2, area_velocity=8)
+        self._store.predict_sort_style(self.kf, self._process_noise(dt), area=2, area_velocity=8)
 
     def _frame_period(self, frame: Frame | None) -> float:
         dt = self.settings.frame_period_s
@@ -80,7 +92,7 @@ class DepthSortTracker:
         s = self.settings
         dt = self._frame_period(frame)
         self._frame_count += 1
-        self._predict()
+        self._predict(dt)
         st = self._store
         boxes = np.asarray(detections.boxes, dtype=np.float64)
         n = len(boxes)
@@ -98,10 +110,11 @@ class DepthSortTracker:
             d2 = self.kf.mahalanobis_sq(st.mean[cols], st.cov[cols], xz[rows], self._R_xz, self._H_xz).T
             block = np.ix_(rows, cols)
             cost[block] += d2
-            feasible[block] &= d2 <= self.gate
+            feasible[block] = d2 <= self.gate
         matches, new_rows, _ = linear_assignment(cost, feasible=feasible)
-        self._correct(detections, boxes, xz, has_pos, track_pos, matches)
-        self._birth(detections, boxes, xz, has_pos, new_rows)
+        P0 = self._initial_cov(dt)
+        self._correct(detections, boxes, xz, has_pos, track_pos, matches, P0)
+        self._birth(detections, boxes, xz, has_pos, new_rows, P0)
 
         out = []
         early = self._frame_count <= s.min_hits
@@ -120,7 +133,7 @@ class DepthSortTracker:
         """``max_age_s`` in whole frames of period ``dt`` (s)."""
         return int(round(self.settings.max_age_s / dt))
 
-    def _correct(self, det, boxes, xz, has_pos, track_pos, matches):
+    def _correct(self, det, boxes, xz, has_pos, track_pos, matches, P0):
         st = self._store
         if not len(matches):
             return
@@ -139,9 +152,9 @@ class DepthSortTracker:
             r = st.records[ti]
             r.mark_matched(det, di)
             if has_pos[di] and not r.extra["has_xz"]:
-                self._start_position(ti, xz[di])
+                self._start_position(ti, xz[di], P0)
 
-    def _start_position(self, row: int, xz: np.ndarray):
+    def _start_position(self, row: int, xz: np.ndarray, P0: np.ndarray):
         """First (x, z) of a track that had none: set it with the initial uncertainty."""
         st = self._store
         idx = np.r_[XZ, XZ_VELOCITY]
@@ -149,16 +162,16 @@ class DepthSortTracker:
         st.mean[row, XZ_VELOCITY] = 0.0
         st.cov[row, idx, :] = 0.0
         st.cov[row, :, idx] = 0.0
-        st.cov[row, idx, idx] = self._P0[idx, idx]
+        st.cov[row, idx, idx] = P0[idx, idx]
         st.records[row].extra["has_xz"] = True
 
-    def _birth(self, det, boxes, xz, has_pos, rows):
+    def _birth(self, det, boxes, xz, has_pos, rows, P0):
         if not len(rows):
             return
         mean = np.zeros((len(rows), self.kf.state_size))
         mean[:, :4] = xyxy_to_uvsr(boxes[rows])
         mean[:, XZ] = np.where(has_pos[rows, None], xz[rows], 0.0)
-        cov = np.repeat(self._P0[None], len(rows), axis=0)
+        cov = np.repeat(P0[None], len(rows), axis=0)
         records = []
         for row in rows:
             rec = TrackRecord(id=self._next_id, hits=1, hit_streak=0, extra={"has_xz": bool(has_pos[row])})

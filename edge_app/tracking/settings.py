@@ -66,10 +66,12 @@ class DepthSortSettings:
                                   min=1e-4, source="chosen here (depth-camera noise at 2-4 m)")
     position_init_std_m: float = param(0.3, "initial std of a new track's x and z (m)", min=1e-4,
                                        source="chosen here")
-    velocity_init_std_m: float = param(1.0, "initial std of a new track's x and z velocity (m/frame)",
-                                       min=1e-4, source="chosen here")
-    process_std_m: float = param(0.1, "random-walk noise of the (x, z) velocity per frame (m/frame)",
-                                 min=0.0, source="chosen here (walking people at 5 Hz)")
+    velocity_init_std_mps: float = param(1.4, "initial std of a new track's x and z velocity (m/s)",
+                                         min=1e-4, source="pedestrian walking speed, about 1.3-1.4 m/s "
+                                         "(Weidmann 1993)")
+    process_accel_mps2: float = param(1.0, "white-noise acceleration of a person's x and z (m/s^2); "
+                                      "per-frame noise follows the frame period",
+                                      min=0.0, source="same person-motion model as reid.target.process_accel")
     frame_period_s: float = param(0.2, "seconds per frame used for velocities in m/s when frames carry "
                                   "no time stamps", min=1e-4, source="main loop rate (5 Hz)")
 
