@@ -1,7 +1,12 @@
 """Benchmark scenes (not a test): the whole pipeline on composited ETH/UCY scenes, per tracker.
 
-    .venv/bin/python bench/scenes.py [--scenes eth hotel zara01] [--cameras still following]
-        [--trackers sort bytetrack depth_sort appearance] [--seed 0] [--work DIR]
+    .venv/bin/python bench/scenes.py [--config YAML] [--scenes eth hotel zara01]
+        [--cameras still following] [--trackers sort bytetrack depth_sort appearance]
+        [--seed 0] [--work DIR] [--results DIR]
+
+The table in bench/results/scenes.md runs the detector at 960 (``--config
+config/profiles/detector-960.yaml``, models exported with the same ``--config``); the one in
+bench/results/scenes-640/ at the default 640.
 
 For each scene x camera, ``make_scene`` renders the scene (sprite bank built on first use,
 cached under export.cache_dir), then ``eval_scene`` runs the real pipeline (detector,
@@ -228,7 +233,8 @@ def markdown(rows: list, scenes: list, meta: dict) -> str:
              f"Command: `{meta['command']}`  ", f"Host: {meta['host']}; wall time {meta['wall_s']:.0f} s.", "",
              "Each scene: real trajectories (ETH/UCY `groups/`), real people (sprite bank: vtest.avi, "
              "bus.jpg, ccf), the target wearing the ccf positives, look-alikes (ccf negatives) nearest "
-             "it and crossing between camera and target. Pipeline at 5 Hz, YOLO11n-pose on CPU, OCBP "
+             f"it and crossing between camera and target. Pipeline at 5 Hz, YOLO11n-pose at {meta['detector_imgsz']} "
+             "on CPU, OCBP "
              "target re-ID; the target is selected as the person nearest the image centre at the start.",
              "", "Person MOTA / IDF1 / HOTA: motmetrics / TrackEval at IoU 0.5. grpF1: group F1 at T = 2/3 "
              "of the published groups against the ground truth; grpF1exact: REGROUP on the exact boxes. "
@@ -269,11 +275,12 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", nargs="+", default=["eth", "hotel", "zara01"])
     ap.add_argument("--cameras", nargs="+", default=["still", "following"])
     ap.add_argument("--trackers", nargs="+", default=["sort", "bytetrack", "depth_sort", "appearance"])
+    ap.add_argument("--config", default=None, help="YAML config over the defaults (e.g. a detector profile)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--work", default=None, help="where scenes and runs go (default: cache_dir/scenes-bench)")
     ap.add_argument("--results", default=str(RESULTS))
     args = ap.parse_args(argv)
-    cfg = load_config()
+    cfg = load_config(args.config)
     s = sc.scenes_settings(cfg)
     work = Path(args.work or Path(cfg.export.cache_dir).expanduser() / "scenes-bench")
     results = Path(args.results)
@@ -311,7 +318,7 @@ def main(argv=None) -> int:
                                "target_visible_frames": visible, "target_failures": failures})
     meta = {"command": "python bench/scenes.py " + " ".join(sys.argv[1:] if argv is None else argv),
             "host": f"{platform.node()} {platform.machine()} {platform.processor() or ''}".strip(),
-            "wall_s": time.time() - t_start, "bank_sources": bank.sources,
+            "wall_s": time.time() - t_start, "detector_imgsz": cfg.detector.imgsz, "bank_sources": bank.sources,
             "bank_identities": {k: len(v) for k, v in sorted(bank.identities.items())}}
     results.mkdir(parents=True, exist_ok=True)
     slim = [{k: v for k, v in r.items() if not isinstance(v, dict)} for r in rows]

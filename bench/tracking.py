@@ -16,7 +16,8 @@ IDF1, IDs, FP, FN) and TrackEval (HOTA) through ``edge_app.eval.mot``. Our track
 with the defaults of ``edge_app/tracking/settings.py`` (the papers' values); boxmot's with
 its defaults, re-ID off; BoT-SORT's camera-motion compensation is off too (no images:
 these detections come without frames, and the camera is static). boxmot ids start at 0:
-we add 1. Writes ``bench/results/tracking.json`` and ``bench/results/tracking.md``.
+we add 1. Our trackers get each frame's time (25 fps): ``depth_sort`` counts its
+``max_age_s`` in seconds of that clock. Writes ``bench/results/tracking.json`` and ``bench/results/tracking.md``.
 """
 from __future__ import annotations
 
@@ -38,9 +39,11 @@ from edge_app.eval.mot import Sequence, score_sequences  # noqa: E402
 from edge_app.tracking import make_tracker  # noqa: E402
 from edge_app.tracking.mot_io import MotTable, detections_per_frame, read_mot  # noqa: E402
 from edge_app.tracking.settings import TrackingSettings  # noqa: E402
+from edge_app.types import Frame  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data" / "mot15"
 SEQUENCES = ["TUD-Campus", "TUD-Stadtmitte"]
+FRAME_RATE = 25.0                   # both TUD sequences (data README); frames carry t = k / 25 s
 OURS = ["sort", "bytetrack", "depth_sort", "appearance"]
 # Published / measured-here reference points quoted by the issue.
 SORT_REFERENCE_MS = (0.7, 1.0)      # SORT's reference code, per frame, this machine
@@ -56,7 +59,8 @@ class OurTracker:
         self.tracker = make_tracker(TrackingSettings(tracker=name))
 
     def step(self, det, image):
-        out = self.tracker.update(det)
+        frame = Frame(index=det.frame_index, t=det.frame_index / FRAME_RATE, bgr=None)  # no images
+        out = self.tracker.update(det, frame)
         return [(t.id, t.box, t.score) for t in out]
 
 

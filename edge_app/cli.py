@@ -107,7 +107,7 @@ def cmd_eval(args) -> int:
     if args.what == "mot":
         from edge_app.eval.mot import eval_mot, format_mot_table
 
-        figures = eval_mot(args.seq, args.tracker, cfg.tracking, json_path=None)
+        figures = eval_mot(args.seq, args.tracker, cfg.tracking, json_path=None, fps=args.fps)
         _print_json_or_table(figures, format_mot_table(figures), args.json)
     elif args.what == "groups":
         from edge_app.eval.groups import eval_groups, format_groups_table
@@ -217,6 +217,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_config(m)
     m.add_argument("--seq", nargs="+", required=True, help="MOT15 sequence folders (det/, gt/)")
     m.add_argument("--tracker", default="sort", help="sort|bytetrack|depth_sort|appearance, or file")
+    m.add_argument("--fps", type=float, default=None,
+                   help="frame rate of sequences without seqinfo.ini (TUD-*: 25); trackers that count "
+                        "seconds need it")
     m.add_argument("--json")
     g = evs.add_parser("groups", help="group detection P/R/F1 and group tracking on ETH/UCY")
     add_config(g)

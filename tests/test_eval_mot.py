@@ -94,3 +94,41 @@ def test_mot_reader_names_file_and_line(tmp_path, line, msg):
     p.write_text("1,-1,1,2,3,4,0.9\n" + line + "\n")
     with pytest.raises(MotFormatError, match=rf"det.txt:2: .*{msg}"):
         read_mot(str(p))
+
+
+def _walker_sequence(root: Path, gap=range(20, 30), n=50) -> str:
+    """One person walking right, undetected for 10 frames (0.4 s at 25 fps)."""
+    rows = [(f, 1, 100.0 + 4 * f, 100.0, 60.0, 180.0) for f in range(1, n + 1)]
+    for sub, keep in (("gt", lambda f: True), ("det", lambda f: f not in gap)):
+        (root / sub).mkdir(parents=True, exist_ok=True)
+        with open(root / sub / f"{sub}.txt", "w") as fh:
+            for f, i, x, y, w, h in rows:
+                if keep(f):
+                    fh.write(f"{f},{i if sub == 'gt' else -1},{x},{y},{w},{h},1,-1,-1,-1\n")
+    return str(root)
+
+
+def test_frame_rate_gives_seconds_based_trackers_their_clock(tmp_path):
+    """depth_sort keeps a track 1 s (max_age_s): at 25 fps a 10-frame gap is bridged; without
+    a clock it assumes 5 Hz (5 frames) and the person comes back under a new id."""
+    seq = _walker_sequence(tmp_path / "WALK")
+    no_clock = eval_mot([seq], "depth_sort", TrackingSettings())
+    assert no_clock["OVERALL"]["IDs"] == 1
+    at_25 = eval_mot([seq], "depth_sort", TrackingSettings(), fps=25)
+    assert at_25["OVERALL"]["IDs"] == 0
+    # seqinfo.ini (MOT Challenge layout) gives the rate by itself
+    (tmp_path / "WALK" / "seqinfo.ini").write_text("[Sequence]\nname=WALK\nframeRate=25\n")
+    assert eval_mot([seq], "depth_sort", TrackingSettings())["OVERALL"]["IDs"] == 0
+
+
+def test_bad_frame_rate_names_its_source(tmp_path):
+    from edge_app.eval.mot import sequence_frame_rate
+
+    with pytest.raises(ValueError, match="fps must be positive"):
+        sequence_frame_rate(str(tmp_path), fps=0)
+    (tmp_path / "seqinfo.ini").write_text("[Sequence]\nframeRate=fast\n")
+    with pytest.raises(ValueError, match=r"seqinfo.ini: \[Sequence\] frameRate"):
+        sequence_frame_rate(str(tmp_path))
+    (tmp_path / "seqinfo.ini").write_text("[Sequence]\nframeRate=-5\n")
+    with pytest.raises(ValueError, match="must be positive"):
+        sequence_frame_rate(str(tmp_path))

@@ -6,7 +6,7 @@ import itertools
 import numpy as np
 import pytest
 
-from edge_app.tracking.assignment import chi2_gate, iou_matrix, linear_assignment
+from edge_app.tracking.assignment import assign_then_gate, chi2_gate, iou_matrix, linear_assignment
 from edge_app.tracking.boxes import uvsr_to_xyxy, xyah_to_xyxy, xyxy_to_uvsr, xyxy_to_xyah
 from edge_app.tracking.kalman import KalmanFilter, constant_velocity_model
 
@@ -113,25 +113,23 @@ def test_box_conversions_round_trip():
     assert np.isnan(uvsr_to_xyxy(np.array([0.0, 0.0, -1.0, 1.0]))).all()
 
 
-def brute_force(cost, ok):
-    """Most feasible matches, then least cost, by enumeration."""
+def matchings(n, m):
+    """Every partial matching of n rows and m columns, as lists of (row, col)."""
+    for k in range(min(n, m) + 1):
+        for rows in itertools.combinations(range(n), k):
+            for cols in itertools.permutations(range(m), k):
+                yield list(zip(rows, cols))
+
+
+def brute_force_limited(cost, ok, max_cost):
+    """Least matched cost + max_cost / 2 per unmatched row and column (lapjv's cost_limit)."""
     n, m = cost.shape
-    best = (-1, np.inf, [])
-    for perm in itertools.permutations(range(m), min(n, m)) if n <= m else \
-            ((p, None) for p in itertools.permutations(range(n), m)):
-        if n <= m:
-            pairs = [(i, perm[i]) for i in range(n)]
-        else:
-            pairs = [(perm[0][j], j) for j in range(m)]
-        pairs = [(i, j) for i, j in pairs if ok[i, j]]
-        c = sum(cost[i, j] for i, j in pairs)
-        if len(pairs) > best[0] or (len(pairs) == best[0] and c < best[1] - 1e-12):
-            best = (len(pairs), c, pairs)
-    return best
+    return min(sum(cost[i, j] for i, j in p) + (n + m - 2 * len(p)) * max_cost / 2
+               for p in matchings(n, m) if all(ok[i, j] for i, j in p))
 
 
 @pytest.mark.parametrize("seed", range(12))
-def test_linear_assignment_is_optimal_among_feasible_pairs(seed):
+def test_linear_assignment_is_lapjv_cost_limit(seed):
     rng = np.random.default_rng(seed)
     n, m = rng.integers(1, 5, size=2)
     cost = rng.uniform(-1, 1, size=(n, m))
@@ -139,19 +137,38 @@ def test_linear_assignment_is_optimal_among_feasible_pairs(seed):
     feasible = rng.random((n, m)) > 0.3
     matches, ur, uc = linear_assignment(cost, max_cost=max_cost, feasible=feasible)
     ok = feasible & (cost <= max_cost)
-    count, total, _ = brute_force(cost, ok)
-    assert len(matches) == count
-    assert sum(cost[i, j] for i, j in matches) == pytest.approx(total if count else 0.0)
+    got = sum(cost[i, j] for i, j in matches) + (n + m - 2 * len(matches)) * max_cost / 2
+    assert got == pytest.approx(brute_force_limited(cost, ok, max_cost))
     assert all(ok[i, j] for i, j in matches)
     assert sorted(np.r_[matches[:, 0], ur]) == list(range(n))
     assert sorted(np.r_[matches[:, 1], uc]) == list(range(m))
 
 
+def test_linear_assignment_keeps_a_good_match_over_two_poor_ones():
+    """Max-cardinality would pair (0, 1) and (1, 0) at 0.7 each; with the cost limit the
+    0.1 pair wins and the others stay unmatched (ByteTrack/DeepSORT behaviour)."""
+    cost = np.array([[0.1, 0.7], [0.7, np.inf]])
+    m, ur, uc = linear_assignment(cost, max_cost=0.8)
+    assert [tuple(p) for p in m] == [(0, 0)] and list(ur) == [1] and list(uc) == [1]
+
+
+def test_assign_then_gate_is_sorts_rule():
+    """SORT: the best matching over every pair, then pairs under the threshold dropped. Here
+    the best overall pairs row 0 with column 1 (IoU 0.25, dropped) so that row 1 gets
+    column 0: row 0 ends unmatched although its IoU 0.35 with column 0 passes."""
+    iou = np.array([[0.35, 0.25], [0.9, 0.0]])
+    m, ur, uc = assign_then_gate(-iou, iou >= 0.3)
+    assert [tuple(p) for p in m] == [(1, 0)] and list(ur) == [0] and list(uc) == [1]
+    m, ur, uc = assign_then_gate(np.array([[np.inf, -0.5]]), np.array([[True, True]]))
+    assert [tuple(p) for p in m] == [(0, 1)]
+    m, ur, uc = assign_then_gate(np.zeros((0, 2)), np.zeros((0, 2), bool))
+    assert m.shape == (0, 2) and list(uc) == [0, 1]
+
+
 def test_linear_assignment_edge_cases():
-    m, ur, uc = linear_assignment(np.zeros((0, 3)))
+    m, ur, uc = linear_assignment(np.zeros((0, 3)), max_cost=1.0)
     assert m.shape == (0, 2) and len(ur) == 0 and list(uc) == [0, 1, 2]
     m, ur, uc = linear_assignment(np.array([[np.inf, 0.5]]), max_cost=0.4)
     assert len(m) == 0 and list(ur) == [0] and list(uc) == [0, 1]
-    # a feasible match is never given up for a cheaper infeasible one
     m, _, _ = linear_assignment(np.array([[0.1, 0.0], [-5.0, np.inf]]), max_cost=1.0)
     assert sorted(map(tuple, m)) == [(0, 1), (1, 0)]

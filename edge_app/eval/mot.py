@@ -5,12 +5,17 @@ ML, Rcll, Prcn, ... with IoU distance at most 0.5, exactly as motmetrics'
 ``test_motchallenge_files``) and TrackEval (HOTA; and its CLEAR code, which reproduces the
 MOT devkit that SORT's and other papers' tables were made with, under ``"devkit"``).
 
+Trackers that count time in seconds (``depth_sort``'s ``max_age_s``) need the sequence's
+frame rate: ``frameRate`` of ``<seq_dir>/seqinfo.ini`` (MOT Challenge layout), else ``fps``;
+with neither, frames carry no clock and such trackers assume their ``frame_period_s``.
+
 ``tracker="file"`` scores existing result files instead of running a tracker: the file for
 sequence ``NAME`` is ``result_files[NAME]`` (or ``result_files[seq_dir]``) when given, else
 ``<seq_dir>/reference_result.txt``.
 """
 from __future__ import annotations
 
+import configparser
 import dataclasses
 import json
 import os
@@ -21,6 +26,7 @@ import numpy as np
 from edge_app.tracking import make_tracker
 from edge_app.tracking.mot_io import MotTable, detections_per_frame, read_mot, tracks_to_table, write_mot
 from edge_app.tracking.settings import TrackingSettings
+from edge_app.types import Frame
 
 if not hasattr(np, "asfarray"):
     # motmetrics 1.4.0 (the newest release) still calls np.asfarray, removed in NumPy 2.
@@ -47,13 +53,37 @@ class Sequence:
     n_frames: int
 
 
-def run_tracker_on_sequence(seq_dir: str, settings: TrackingSettings) -> tuple[MotTable, int]:
-    """Run ``make_tracker(settings)`` over ``seq_dir/det/det.txt``; returns ``(result, n_frames)``."""
+def sequence_frame_rate(seq_dir: str, fps: Optional[float] = None) -> Optional[float]:
+    """``frameRate`` from ``seq_dir/seqinfo.ini`` when present, else ``fps`` (may be None)."""
+    ini = os.path.join(seq_dir, "seqinfo.ini")
+    if os.path.exists(ini):
+        parser = configparser.ConfigParser()
+        parser.read(ini)
+        try:
+            rate = parser.getfloat("Sequence", "frameRate")
+        except (configparser.Error, ValueError) as e:
+            raise ValueError(f"{ini}: [Sequence] frameRate: {e}") from e
+        if not rate > 0:
+            raise ValueError(f"{ini}: [Sequence] frameRate must be positive, got {rate}")
+        return rate
+    if fps is not None and not fps > 0:
+        raise ValueError(f"fps must be positive, got {fps}")
+    return fps
+
+
+def run_tracker_on_sequence(seq_dir: str, settings: TrackingSettings,
+                            fps: Optional[float] = None) -> tuple[MotTable, int]:
+    """Run ``make_tracker(settings)`` over ``seq_dir/det/det.txt``; returns ``(result, n_frames)``.
+    Frames carry the time ``frame / rate`` when the rate is known (see the module doc)."""
     det = read_mot(os.path.join(seq_dir, "det", "det.txt"))
     gt_path = os.path.join(seq_dir, "gt", "gt.txt")
     n_frames = max(det.last_frame, read_mot(gt_path).last_frame if os.path.exists(gt_path) else 0)
+    rate = sequence_frame_rate(seq_dir, fps)
     tracker = make_tracker(settings)
-    per_frame = [(d.frame_index, tracker.update(d)) for d in detections_per_frame(det, n_frames)]
+    per_frame = []
+    for d in detections_per_frame(det, n_frames):
+        frame = None if rate is None else Frame(index=d.frame_index, t=d.frame_index / rate, bgr=None)
+        per_frame.append((d.frame_index, tracker.update(d, frame)))
     return tracks_to_table(per_frame), n_frames
 
 
@@ -67,7 +97,7 @@ def _result_path(seq_dir: str, result_files: Optional[dict]) -> str:
 
 
 def load_sequences(seq_dirs: list[str], tracker: str, settings: TrackingSettings,
-                   result_files: Optional[dict] = None) -> list[Sequence]:
+                   result_files: Optional[dict] = None, fps: Optional[float] = None) -> list[Sequence]:
     seqs = []
     for d in seq_dirs:
         name = os.path.basename(os.path.normpath(d))
@@ -79,7 +109,7 @@ def load_sequences(seq_dirs: list[str], tracker: str, settings: TrackingSettings
             result = read_mot(_result_path(d, result_files))
             n = max(gt.last_frame, result.last_frame)
         else:
-            result, n = run_tracker_on_sequence(d, dataclasses.replace(settings, tracker=tracker))
+            result, n = run_tracker_on_sequence(d, dataclasses.replace(settings, tracker=tracker), fps)
             n = max(n, gt.last_frame)
         seqs.append(Sequence(name, gt, result, n))
     return seqs
@@ -185,15 +215,16 @@ def score_sequences(seqs: list[Sequence]) -> dict:
 
 def eval_mot(seq_dirs: list[str], tracker: str, settings: TrackingSettings | None = None,
              json_path: str | None = None, result_files: dict | None = None,
-             save_results_dir: str | None = None) -> dict:
+             save_results_dir: str | None = None, fps: float | None = None) -> dict:
     """Track (or read results for) each MOT15 sequence folder and score it.
 
     ``tracker`` is a tracker name (``tracking.tracker`` choices) or ``"file"`` (score
     existing results, see the module doc). Ratios are fractions, counts integers.
-    ``json_path`` writes the figures; ``save_results_dir`` writes ``<name>.txt`` results.
+    ``json_path`` writes the figures; ``save_results_dir`` writes ``<name>.txt`` results;
+    ``fps`` is the frame rate of sequences without a ``seqinfo.ini``.
     """
     settings = settings or TrackingSettings()
-    seqs = load_sequences(seq_dirs, tracker, settings, result_files)
+    seqs = load_sequences(seq_dirs, tracker, settings, result_files, fps)
     if save_results_dir:
         for s in seqs:
             write_mot(os.path.join(save_results_dir, f"{s.name}.txt"), s.result)

@@ -82,7 +82,8 @@ class AppearanceTracker:
     # ------------------------------------------------------------------ association
 
     def _gated_cost(self, tracks, dets, det_xyah, emb, iou):
-        """Cost ``[len(tracks), len(dets)]`` and its feasibility for one cascade level."""
+        """Cost ``[len(tracks), len(dets)]``, the Mahalanobis gate and the cost limit of one
+        cascade level."""
         st = self._store
         if emb is not None:
             cost = np.empty((len(tracks), len(dets)))
@@ -95,7 +96,7 @@ class AppearanceTracker:
             cost = 1.0 - iou[np.ix_(tracks, dets)]
             max_cost = self.settings.max_iou_distance
         d2 = self.filter.mahalanobis_sq(st.mean[tracks], st.cov[tracks], det_xyah[dets])
-        return cost, (d2 <= self.gate) & (cost <= max_cost)
+        return cost, d2 <= self.gate, max_cost
 
     def _match(self, emb, boxes):
         st = self._store
@@ -112,8 +113,8 @@ class AppearanceTracker:
             tracks = np.flatnonzero(confirmed & (tsu == level))
             if not len(tracks):
                 continue
-            cost, ok = self._gated_cost(tracks, left, det_xyah, emb, iou)
-            m, _, ud = linear_assignment(cost, feasible=ok)
+            cost, gate_ok, max_cost = self._gated_cost(tracks, left, det_xyah, emb, iou)
+            m, _, ud = linear_assignment(cost, max_cost, feasible=gate_ok)
             pairs += [(tracks[i], left[j]) for i, j in m]
             left = left[ud]
         taken = np.zeros(len(st), dtype=bool)

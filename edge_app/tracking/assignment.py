@@ -1,4 +1,5 @@
-"""Association helpers: IoU matrix, chi-square gates, gated linear assignment."""
+"""Association helpers: IoU matrix, chi-square gates, and the two assignment rules of the
+reference trackers (SORT's assign-then-gate; DeepSORT/ByteTrack's cost-limited matching)."""
 from __future__ import annotations
 
 from functools import lru_cache
@@ -33,33 +34,7 @@ def chi2_gate(dof: int, probability: float) -> float:
     return float(chi2.ppf(probability, dof))
 
 
-def linear_assignment(cost: np.ndarray, max_cost: float | None = None,
-                      feasible: np.ndarray | None = None):
-    """Minimum-cost assignment of rows to columns among feasible pairs.
-
-    A pair is feasible where ``feasible`` is true (default: everywhere) and its cost is
-    finite and ``<= max_cost`` (when given). Infeasible pairs are priced above any feasible
-    assignment so they never displace a feasible match, and dropped from the result.
-    Returns ``(matches [K, 2] (row, col), unmatched_rows, unmatched_cols)``.
-    """
-    cost = np.asarray(cost, dtype=np.float64)
-    n_rows, n_cols = cost.shape
-    if n_rows == 0 or n_cols == 0:
-        return EMPTY_MATCHES, np.arange(n_rows), np.arange(n_cols)
-    ok = np.isfinite(cost)
-    if feasible is not None:
-        ok &= feasible
-    if max_cost is not None:
-        ok &= cost <= max_cost
-    if not ok.any():
-        return EMPTY_MATCHES, np.arange(n_rows), np.arange(n_cols)
-    finite = cost[ok]
-    # Any feasible assignment costs less than one infeasible pair.
-    big = (finite.max() - finite.min() + 1.0) * (min(n_rows, n_cols) + 1) + abs(finite.max())
-    priced = np.where(ok, cost, big)
-    rows, cols = linear_sum_assignment(priced)
-    keep = ok[rows, cols]
-    rows, cols = rows[keep], cols[keep]
+def _result(rows, cols, n_rows, n_cols):
     free_rows = np.ones(n_rows, dtype=bool)
     free_rows[rows] = False
     free_cols = np.ones(n_cols, dtype=bool)
@@ -67,3 +42,46 @@ def linear_assignment(cost: np.ndarray, max_cost: float | None = None,
     matches = np.empty((len(rows), 2), dtype=np.intp)
     matches[:, 0], matches[:, 1] = rows, cols
     return matches, np.flatnonzero(free_rows), np.flatnonzero(free_cols)
+
+
+def linear_assignment(cost: np.ndarray, max_cost: float, feasible: np.ndarray | None = None):
+    """Minimum-cost matching in which an unmatched row or column costs ``max_cost / 2``.
+
+    A pair is used only when its cost is at most ``max_cost`` (and it is ``feasible``) and no
+    cheaper matching leaves it out: a good match is never traded for two poor ones. This is
+    lapjv's ``cost_limit`` as ByteTrack, OC-SORT and BoT-SORT call it, and DeepSORT's
+    ``min_cost_matching`` (gated pairs priced just above ``max_distance``).
+    Returns ``(matches [K, 2] (row, col), unmatched_rows, unmatched_cols)``.
+    """
+    cost = np.asarray(cost, dtype=np.float64)
+    n_rows, n_cols = cost.shape
+    if n_rows == 0 or n_cols == 0:
+        return EMPTY_MATCHES, np.arange(n_rows), np.arange(n_cols)
+    ok = np.isfinite(cost) & (cost <= max_cost)
+    if feasible is not None:
+        ok &= feasible
+    # Pricing a refused pair at max_cost (+ a hair) equals leaving its row and column open
+    # at max_cost / 2 each, up to a constant: the optimum is lapjv's with cost_limit.
+    priced = np.where(ok, cost, max_cost + 1e-5 * (1.0 + abs(max_cost)))
+    rows, cols = linear_sum_assignment(priced)
+    keep = ok[rows, cols]
+    return _result(rows[keep], cols[keep], n_rows, n_cols)
+
+
+def assign_then_gate(cost: np.ndarray, allowed: np.ndarray):
+    """SORT's association: the minimum-cost matching over all pairs, then the pairs that
+    are not ``allowed`` (below the IoU threshold, outside a gate) are dropped, leaving both
+    sides unmatched. Non-finite costs are never chosen. Same return as
+    :func:`linear_assignment`."""
+    cost = np.asarray(cost, dtype=np.float64)
+    n_rows, n_cols = cost.shape
+    if n_rows == 0 or n_cols == 0:
+        return EMPTY_MATCHES, np.arange(n_rows), np.arange(n_cols)
+    finite = np.isfinite(cost)
+    if not finite.any():
+        return EMPTY_MATCHES, np.arange(n_rows), np.arange(n_cols)
+    top = cost[finite]
+    big = (top.max() - top.min() + 1.0) * (min(n_rows, n_cols) + 1) + abs(top.max())
+    rows, cols = linear_sum_assignment(np.where(finite, cost, big))
+    keep = finite[rows, cols] & allowed[rows, cols]
+    return _result(rows[keep], cols[keep], n_rows, n_cols)

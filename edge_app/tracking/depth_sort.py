@@ -8,7 +8,8 @@ walking across moves more than a box width per frame, and a person half hidden b
 one is detected with a cut box: there IoU says little, the 3-D position does). A person
 without a position (``xyz`` NaN: no depth) or a track that never had one is associated on
 IoU alone (at least ``iou_threshold``), as plain SORT; a track gets its (x, z) from its
-first detection that has one. The (x, z) motion noise is physical: white-noise
+first detection that has one. The matching is SORT's (least total cost over all pairs, then
+pairs outside their gate dropped). The (x, z) motion noise is physical: white-noise
 acceleration (m/s^2) and an initial velocity spread (m/s), turned into per-frame noise with
 the current frame period.
 Reporting follows SORT: a track is reported when matched and confirmed (``min_hits``
@@ -24,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from edge_app.tracking.assignment import chi2_gate, iou_matrix, linear_assignment
+from edge_app.tracking.assignment import assign_then_gate, chi2_gate, iou_matrix
 from edge_app.tracking.boxes import uvsr_to_xyxy, xyxy_to_uvsr
 from edge_app.tracking.kalman import KalmanFilter, constant_velocity_model
 from edge_app.tracking.settings import DepthSortSettings
@@ -111,7 +112,7 @@ class DepthSortTracker:
             block = np.ix_(rows, cols)
             cost[block] += d2
             feasible[block] = d2 <= self.gate
-        matches, new_rows, _ = linear_assignment(cost, feasible=feasible)
+        matches, new_rows, _ = assign_then_gate(cost, feasible)
         P0 = self._initial_cov(dt)
         self._correct(detections, boxes, xz, has_pos, track_pos, matches, P0)
         self._birth(detections, boxes, xz, has_pos, new_rows, P0)

@@ -1,5 +1,8 @@
 """SORT (Bewley et al. 2016): constant-velocity Kalman filter on ``[u v s r]`` + IoU Hungarian.
 
+Association is SORT's: the matching of highest total IoU over all pairs, then pairs under
+``iou_threshold`` dropped (:func:`~edge_app.tracking.assignment.assign_then_gate`).
+
 A track is reported in a frame when it was matched in that frame and has been matched
 ``min_hits`` frames in a row after the frame that created it (during the first
 ``min_hits`` frames of a run every matched track is reported, as in SORT). It is deleted
@@ -9,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from edge_app.tracking.assignment import iou_matrix, linear_assignment
+from edge_app.tracking.assignment import assign_then_gate, iou_matrix
 from edge_app.tracking.boxes import uvsr_to_xyxy, xyxy_to_uvsr
 from edge_app.tracking.kalman import KalmanFilter, constant_velocity_model
 from edge_app.tracking.settings import SortSettings
@@ -56,7 +59,7 @@ class SortTracker:
         boxes = np.asarray(detections.boxes, dtype=np.float64)
         predicted = uvsr_to_xyxy(st.mean[:, :4])
         iou = iou_matrix(boxes, predicted)
-        matches, new_rows, _ = linear_assignment(-iou, max_cost=-s.iou_threshold)
+        matches, new_rows, _ = assign_then_gate(-iou, iou >= s.iou_threshold)
         if len(matches):
             d, t = matches[:, 0], matches[:, 1]
             st.mean[t], st.cov[t] = self.kf.update(st.mean[t], st.cov[t], xyxy_to_uvsr(boxes[d]), self._R)
