@@ -118,6 +118,39 @@ Changes, each from the method, the paper, units or a defect (no search on these 
   and drifted off it; at 58 its track took the crosser's own detection (0.79 m vs 1.44 m, inside
   the gate after a coast). zara01 still: 20 detector misses on the far, small target (frames 40, 45,
   47-64).
+
+## Follow-up 3: the tracker as specified, a physical motion model, and the detector at 960
+
+Diagnosed on cached detections of these scenes (frame by frame), each change from the
+method, units or a reference implementation; no value was searched:
+- tracking.depth_sort: where a detection and a track both have a position, the chi-square
+  gate on (x, z) decides the pair, IoU is only part of the cost (issue 3: "cost -IoU + d^2,
+  gated at chi2(2 dof, 0.95); without depth plain IoU SORT"). Before, IoU >= 0.3 was also
+  required: eth following lost the target at its first crossing because the crosser cut the
+  target's box (IoU 0.29-0.31 between two cut boxes of the same person at the same 1.44 m).
+- tracking.depth_sort: (x, z) noise in physical units, white acceleration 1 m/s^2 (as the
+  target filter) and 1.4 m/s initial velocity spread, scaled by the frame period. Before:
+  0.1 m/frame per frame (2.5 m/s^2 at 5 Hz) and 1 m/frame (5 m/s): a track coasting two
+  frames accepted a crosser 0.65 m nearer (eth following, frame 58) and young tracks, with
+  metres of spread, took detections from older ones.
+- tracking.assignment: SORT's rule (least total cost over all pairs, then pairs failing the
+  gate dropped) for sort and depth_sort; cost-limited matching (lapjv cost_limit / DeepSORT)
+  for bytetrack and appearance. Before: the most feasible pairs first, which traded one good
+  match for two poor ones (eth following at 960, frame 45: the target's track took the
+  crosser so that a young track could take the target).
+- Detector at 960 (config/profiles/detector-960.yaml) for this table: at 640 YOLO11n-pose
+  misses the zara01-still target once it is below about 80 px (20 frames); at 960 it is
+  found to the end of the window. The run at 640 is in bench/results/scenes-640/.
+- depth_sort + OCBP target success, before (640, follow-up 2) -> now at 640 -> now at 960:
+  eth still 1.000 -> 1.000 -> 1.000; eth following 0.895 -> 0.974 -> 1.000; hotel still
+  1.000 -> 1.000 -> 1.000; hotel following 1.000 -> 0.961 -> 1.000; zara01 still 0.607 ->
+  0.672 -> 1.000; zara01 following 1.000 -> 1.000 -> 1.000.
+- Group F1 on eth following stays far from the exact-box score (0.429 vs 0.842 at 960 with
+  depth_sort, 0.765 with bytetrack): the following camera turns, people move 150-170 px a
+  frame across the image while their detections are good (IoU 0.8-0.99 with the truth), so
+  their tracks restart and stay hidden for min_hits frames in the few frames a group is in
+  view (20 group-frames in the window). Ego-motion is not compensated (the scenes record no
+  robot pose for the tracker to use).
 """
 
 
