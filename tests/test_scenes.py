@@ -385,3 +385,36 @@ def test_score_target_counts_losses_recoveries_and_delay():
     assert fig["target_success_rate"] == pytest.approx(4 / 6)
     assert fig["target_losses"] == 1 and fig["target_recoveries"] == 1
     assert fig["reid_delay_s_mean"] == pytest.approx(2 / 5.0)  # found 2 frames after it reappeared
+
+
+def test_recorded_robot_pose_and_camera_mount_give_the_scene_camera(made, cfg):
+    """Each frame carries T_map_robot and scene.json the camera mount: together they are the
+    renderer's camera (a world point seen in the camera frame maps back to itself), and the
+    scene's run config hands the mount to the target's map geometry."""
+    import math
+
+    from edge_app.reid.geometry import camera_to_robot, invert, pose_from_message, transform_points
+    from edge_app.reid.settings import TransformSettings
+    from edge_app.sources import open_source
+
+    root, infos = made
+    info = infos["a"]
+    mount = info["camera_mount"]
+    t_robot_camera = camera_to_robot(TransformSettings(**mount))
+    src = open_source(str(root / "a" / "scene.mcap"), cfg.source)
+    frames = []
+    while (f := src.read()) is not None:
+        frames.append(f)
+    src.close()
+    assert all(f.robot_pose is not None for f in frames)
+    pitch = math.radians(-90.0 - mount["camera_rpy_deg"][0])
+    world = np.array([[3.0, -1.0, 1.1], [0.5, 2.0, 0.2]])
+    for f in frames[:: max(1, len(frames) // 5)]:
+        p = f.robot_pose
+        cam = CameraPose(p["x"], p["y"], mount["camera_translation"][2], p["yaw"], pitch)
+        t_map_camera = pose_from_message(p) @ t_robot_camera
+        np.testing.assert_allclose(transform_points(invert(t_map_camera), world), cam.world_to_camera(world),
+                                   atol=1e-6)
+    run = sc.eval_config(cfg, info, "depth_sort")
+    assert run.reid.transform.camera_rpy_deg == mount["camera_rpy_deg"]
+    assert run.runtime.pose.source == "frame"

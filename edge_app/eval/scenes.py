@@ -609,7 +609,8 @@ def make_scene(from_dir: str, camera: str, seed: int, out: str, cfg, bank: Optio
             occlusions += int(occluded and not occluded_prev)
             occluded_prev = occluded
             hidden_frames += int(tb is None)
-            rec.write(Frame(index=k, t=round(k / s.render_hz, 6), bgr=r.bgr, depth=r.depth, intrinsics=intr))
+            rec.write(Frame(index=k, t=round(k / s.render_hz, 6), bgr=r.bgr, depth=r.depth, intrinsics=intr,
+                            robot_pose=robot_pose(plan.poses[k])))
             if video is not None:
                 video.write(r.bgr)
     if video is not None:
@@ -630,10 +631,24 @@ def make_scene(from_dir: str, camera: str, seed: int, out: str, cfg, bank: Optio
         "camera_start": {"x": round(plan.poses[0].x, 3), "y": round(plan.poses[0].y, 3),
                          "yaw_deg": round(math.degrees(plan.poses[0].yaw), 2), "side": plan.side},
         "selection": {"mode": "nearest_center", "radius_m": round(tgt_dist + 1.5, 2)},
+        "camera_mount": camera_mount(plan.poses[0]),
         "settings": dataclasses.asdict(s),
     }
     (out_dir / SCENE_FILE).write_text(json.dumps(info, indent=1, sort_keys=True))
     return info
+
+
+def robot_pose(pose: CameraPose) -> dict:
+    """The recorded robot pose (``runtime.pose.source: frame``): the robot stands under the
+    camera, heading where it looks (see :func:`camera_mount`)."""
+    return {"x": round(pose.x, 6), "y": round(pose.y, 6), "yaw": round(pose.yaw, 9)}
+
+
+def camera_mount(pose: CameraPose) -> dict:
+    """``reid.transform`` extrinsics of the scene camera on that robot: ``height`` above the
+    base, pitched down by ``pitch`` (REP-103 optical axes: roll -90 - pitch, yaw -90)."""
+    return {"camera_translation": [0.0, 0.0, round(pose.height, 6)],
+            "camera_rpy_deg": [round(-90.0 - math.degrees(pose.pitch), 6), 0.0, -90.0]}
 
 
 def _ccf_dir(from_dir: str) -> str:
@@ -791,13 +806,17 @@ def score_target(gt_target: dict, predicted: dict, success_px: float, render_hz:
 
 def eval_config(cfg, scene: dict, tracker: Optional[str]):
     """``cfg`` for a scene run: the tracker, the target selected nearest the image centre,
-    every frame processed in order at the main loop rate, only frames.jsonl written."""
+    every frame processed in order at the main loop rate, only frames.jsonl written; a scene
+    that records its robot poses also gives its camera mount (reid.transform)."""
     reid = dataclasses.replace(cfg.reid, selection=dataclasses.replace(
         cfg.reid.selection, mode="nearest_center", radius_m=float(scene["selection"]["radius_m"]),
         require_depth=False))
     tracking = cfg.tracking if tracker is None else dataclasses.replace(cfg.tracking, tracker=tracker)
     runtime = dataclasses.replace(cfg.runtime, realtime=False, pace_ordered=True,
                                   rate_hz=float(scene["window"]["render_hz"]))
+    if "camera_mount" in scene:   # the robot's poses are recorded with the frames
+        reid = dataclasses.replace(reid, transform=dataclasses.replace(reid.transform, **scene["camera_mount"]))
+        runtime = dataclasses.replace(runtime, pose=dataclasses.replace(runtime.pose, source="frame"))
     outputs = dataclasses.replace(cfg.outputs, jsonl=True, save_video=False, mcap=False, zmq=False)
     return dataclasses.replace(cfg, reid=reid, tracking=tracking, runtime=runtime, outputs=outputs)
 
