@@ -149,8 +149,10 @@ method, units or a reference implementation; no value was searched:
   depth_sort, 0.765 with bytetrack): the following camera turns, people move 150-170 px a
   frame across the image while their detections are good (IoU 0.8-0.99 with the truth), so
   their tracks restart and stay hidden for min_hits frames in the few frames a group is in
-  view (20 group-frames in the window). Ego-motion is not compensated (the scenes record no
-  robot pose for the tracker to use).
+  view (20 group-frames in the window). The scenes now record the robot pose with each
+  frame; compensating depth_sort's tracks with it was tried and not kept: the followed target
+  moves with the robot, and the real ETH annotations stand still and then step 0.6 m in
+  0.2 s, so a world-frame track of the target was gated off it (target success 0.83-0.88).
 """
 
 
