@@ -90,3 +90,16 @@ def test_no_answer_when_the_loop_is_not_running():
 def test_request_to_nobody_times_out():
     with pytest.raises(TimeoutError, match="no reply"):
         control_request("tcp://127.0.0.1:9", "status", timeout_s=0.2)
+
+
+def test_a_taken_endpoint_is_an_error_naming_the_config_key():
+    from edge_app.runtime.outputs.zmq_pub import ZmqPublisher
+
+    first = ControlServer("tcp://127.0.0.1:*", lambda req: {"ok": True})
+    try:
+        with pytest.raises(ValueError, match=r"runtime.control_endpoint 'tcp://127.0.0.1:\d+': cannot bind"):
+            ControlServer(first.endpoint, lambda req: {"ok": True})
+        with pytest.raises(ValueError, match=r"outputs.zmq_endpoint 'tcp://127.0.0.1:\d+': cannot bind"):
+            ZmqPublisher(first.endpoint)
+    finally:
+        first.close()

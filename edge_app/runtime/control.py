@@ -27,6 +27,8 @@ from typing import Callable, Optional
 
 import zmq
 
+from edge_app.runtime.zmq_socket import bind_socket
+
 log = logging.getLogger(__name__)
 
 COMMANDS = ("ping", "status", "timing", "set_target", "clear_target")
@@ -53,15 +55,7 @@ class ControlServer:
     def __init__(self, endpoint: str, handler: Callable[[dict], dict],
                  context: Optional[zmq.Context] = None):
         self.handler = handler
-        self._ctx = context or zmq.Context.instance()
-        self._sock = self._ctx.socket(zmq.REP)
-        self._sock.setsockopt(zmq.LINGER, 0)
-        try:
-            self._sock.bind(endpoint)
-        except zmq.ZMQError as e:
-            self._sock.close()
-            raise ValueError(f"runtime.control_endpoint {endpoint!r}: cannot bind ({e})") from None
-        self.endpoint = self._sock.getsockopt_string(zmq.LAST_ENDPOINT)
+        self._sock, self.endpoint = bind_socket(zmq.REP, endpoint, "runtime.control_endpoint", context)
         self.requests = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="control", daemon=True)

@@ -12,6 +12,7 @@ import json
 import zmq
 
 from edge_app.runtime.outputs.base import ThreadedOutput
+from edge_app.runtime.zmq_socket import bind_socket
 
 
 class ZmqPublisher(ThreadedOutput):
@@ -20,16 +21,8 @@ class ZmqPublisher(ThreadedOutput):
 
     def __init__(self, endpoint: str, topic: str = "edge_app", hwm: int = 10,
                  queue_size: int = 64, context: zmq.Context | None = None):
-        self._ctx = context or zmq.Context.instance()
-        self._sock = self._ctx.socket(zmq.PUB)
-        self._sock.setsockopt(zmq.SNDHWM, hwm)
-        self._sock.setsockopt(zmq.LINGER, 0)
-        try:
-            self._sock.bind(endpoint)
-        except zmq.ZMQError as e:
-            self._sock.close()
-            raise ValueError(f"outputs.zmq_endpoint {endpoint!r}: cannot bind ({e})") from None
-        self.endpoint = self._sock.getsockopt_string(zmq.LAST_ENDPOINT)
+        self._sock, self.endpoint = bind_socket(zmq.PUB, endpoint, "outputs.zmq_endpoint", context,
+                                                {zmq.SNDHWM: hwm})
         self.topic_frame = f"{topic}/frame".encode()
         self.topic_target = f"{topic}/target".encode()
         self.not_sent = 0
