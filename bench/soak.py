@@ -72,24 +72,18 @@ class WorkerKiller:
         self.target = target
         self.pending = {"trainer": threading.Event(), "scorer": threading.Event()}
         self.kills = {"trainer": 0, "scorer": 0}
-        drain, take = target.samples.drain, target.score_jobs.take
+        target.samples.drain = self._killing("trainer", target.samples.drain)
+        target.score_jobs.take = self._killing("scorer", target.score_jobs.take)
 
-        def killing_drain(*a, **k):
-            if self.pending["trainer"].is_set():
-                self.pending["trainer"].clear()
-                self.kills["trainer"] += 1
-                raise RuntimeError("trainer killed by the soak (injected)")
-            return drain(*a, **k)
-
-        def killing_take(*a, **k):
-            if self.pending["scorer"].is_set():
-                self.pending["scorer"].clear()
-                self.kills["scorer"] += 1
-                raise RuntimeError("scorer killed by the soak (injected)")
-            return take(*a, **k)
-
-        target.samples.drain = killing_drain
-        target.score_jobs.take = killing_take
+    def _killing(self, worker: str, call):
+        """``call`` that raises once in ``worker``'s thread after each kill request."""
+        def wrapped(*a, **k):
+            if self.pending[worker].is_set():
+                self.pending[worker].clear()
+                self.kills[worker] += 1
+                raise RuntimeError(f"{worker} killed by the soak (injected)")
+            return call(*a, **k)
+        return wrapped
 
 
 def consumer_gone(endpoint: str, seconds: float, log: list) -> None:

@@ -129,6 +129,18 @@ def eval_ccf(ccf_dir: str, cfg, models_dir, json_path: Optional[str] = None, emb
     return figures
 
 
+def _finite_box(box, frame: int, which: str):
+    """``box`` as a float [4] array; None when missing or not finite; another shape raises."""
+    if box is None:
+        return None
+    b = np.asarray(box, np.float64)
+    if not np.all(np.isfinite(b)):
+        return None
+    if b.shape != (4,):
+        raise ValueError(f"success_rate: frame {frame}: {which} box {b.tolist()} is not [x1, y1, x2, y2]")
+    return b
+
+
 def centre_hits(pred_boxes, true_boxes, px: float = 50.0) -> list:
     """Per frame: True / False when the target is annotated (its predicted box centre is /
     is not within ``px`` of the true one), None when it is not (true box None/NaN). A
@@ -137,18 +149,14 @@ def centre_hits(pred_boxes, true_boxes, px: float = 50.0) -> list:
         raise ValueError(f"success_rate: {len(pred_boxes)} predictions for {len(true_boxes)} frames")
     out = []
     for i, (p, t) in enumerate(zip(pred_boxes, true_boxes)):
-        if t is None or not np.all(np.isfinite(np.asarray(t, np.float64))):
+        t = _finite_box(t, i, "true")
+        if t is None:
             out.append(None)
             continue
-        t = np.asarray(t, np.float64)
-        if t.shape != (4,):
-            raise ValueError(f"success_rate: frame {i}: true box {t.tolist()} is not [x1, y1, x2, y2]")
-        if p is None or not np.all(np.isfinite(np.asarray(p, np.float64))):
+        p = _finite_box(p, i, "predicted")
+        if p is None:
             out.append(False)
             continue
-        p = np.asarray(p, np.float64)
-        if p.shape != (4,):
-            raise ValueError(f"success_rate: frame {i}: predicted box {p.tolist()} is not [x1, y1, x2, y2]")
         d = np.hypot((p[0] + p[2] - t[0] - t[2]) / 2.0, (p[1] + p[3] - t[1] - t[3]) / 2.0)
         out.append(bool(d <= px))
     return out
