@@ -55,6 +55,8 @@ class Sequence:
 
 def sequence_frame_rate(seq_dir: str, fps: Optional[float] = None) -> Optional[float]:
     """``frameRate`` from ``seq_dir/seqinfo.ini`` when present, else ``fps`` (may be None)."""
+    if fps is not None and not fps > 0:
+        raise ValueError(f"fps must be positive, got {fps}")
     ini = os.path.join(seq_dir, "seqinfo.ini")
     if os.path.exists(ini):
         parser = configparser.ConfigParser()
@@ -66,8 +68,6 @@ def sequence_frame_rate(seq_dir: str, fps: Optional[float] = None) -> Optional[f
         if not rate > 0:
             raise ValueError(f"{ini}: [Sequence] frameRate must be positive, got {rate}")
         return rate
-    if fps is not None and not fps > 0:
-        raise ValueError(f"fps must be positive, got {fps}")
     return fps
 
 
