@@ -16,8 +16,9 @@ IDF1, IDs, FP, FN) and TrackEval (HOTA) through ``edge_app.eval.mot``. Our track
 with the defaults of ``edge_app/tracking/settings.py`` (the papers' values); boxmot's with
 its defaults, re-ID off; BoT-SORT's camera-motion compensation is off too (no images:
 these detections come without frames, and the camera is static). boxmot ids start at 0:
-we add 1. Our trackers get each frame's time (25 fps): ``depth_sort`` counts its
-``max_age_s`` in seconds of that clock. Writes ``bench/results/tracking.json`` and ``bench/results/tracking.md``.
+we add 1. Our trackers get each frame's time (25 fps): ``depth_sort`` and ``bytetrack``
+count their ``max_age_s`` / ``max_lost_s`` in seconds of that clock; boxmot's ByteTrack
+and BoT-SORT are told ``frame_rate=25`` (they scale their track buffer by it). Writes ``bench/results/tracking.json`` and ``bench/results/tracking.md``.
 """
 from __future__ import annotations
 
@@ -87,9 +88,10 @@ def boxmot_factories():
     from boxmot.utils import logger  # it logs every tracker's configuration at INFO
     logger.setLevel(logging.WARNING)
     return {
-        "boxmot-bytetrack": (ByteTrack, {}),
+        # frame_rate: both scale their track buffer by frame_rate / 30, as ours by the clock
+        "boxmot-bytetrack": (ByteTrack, {"frame_rate": int(FRAME_RATE)}),
         "boxmot-ocsort": (OcSort, {}),
-        "boxmot-botsort": (BotSort, {"use_embeddings": False, "use_cmc": False}),
+        "boxmot-botsort": (BotSort, {"use_embeddings": False, "use_cmc": False, "frame_rate": int(FRAME_RATE)}),
     }, boxmot.__version__
 
 

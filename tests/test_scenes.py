@@ -210,6 +210,51 @@ def test_target_walking_out_of_depth_range_ends_the_window(cfg):
     assert len(done.times) == int(np.count_nonzero(depth <= s.max_depth_m))
 
 
+def _pose_motion(poses, hz):
+    xy = np.array([[p.x, p.y] for p in poses])
+    yaw = np.unwrap([p.yaw for p in poses])
+    speed = np.hypot(*np.diff(xy, axis=0).T) * hz
+    return xy, speed, np.degrees(np.abs(np.diff(yaw))) * hz
+
+
+def test_following_robot_keeps_its_distance_within_a_mobile_base_limits():
+    s = ScenesSettings()
+    hz = s.render_hz
+    times = np.arange(0, 20, 1 / hz)
+    # Walks east at 1.3 m/s for 8 s, turns a right angle, walks north.
+    corner = np.array([10.4, 0.0])
+    tr = sc.Trajectory(1, np.array([0.0, 8.0, 20.0]), np.array([[0.0, 0.0], corner, corner + [0, 15.6]]))
+    poses = sc.following_poses(tr, times, np.array([1.0, 0.0]), s)
+    xy, speed, yaw_rate = _pose_motion(poses, hz)
+    assert speed.max() <= s.follow_max_speed_mps + 1e-6
+    assert np.abs(np.diff(speed)).max() * hz <= s.follow_max_accel_mps2 + 1e-6
+    assert yaw_rate.max() <= s.follow_max_yaw_rate_dps + 1e-6
+    dist = np.array([np.hypot(*(tr.at(t) - p)) for t, p in zip(times, xy)])
+    assert dist[:35] == pytest.approx(s.follow_distance_m, abs=0.05)   # straight: at the follow distance
+    assert dist.max() < s.follow_distance_m + 1.0                      # the corner: it falls behind, not lost
+    assert dist[-10:] == pytest.approx(s.follow_distance_m, abs=0.1)   # and catches up
+    for t, p in zip(times[-10:], poses[-10:]):                          # facing the target
+        to = tr.at(t) - [p.x, p.y]
+        assert abs(np.degrees(np.arctan2(to[1], to[0]) - p.yaw)) < 3.0
+
+
+def test_following_robot_does_not_circle_a_target_shuffling_in_place():
+    """A standing target that steps 0.3 m this way and that (as ETH's annotations do) must not
+    send the robot round it: it stays put and turns a little to face it."""
+    s = ScenesSettings()
+    rng = np.random.default_rng(0)
+    t = np.arange(0, 16.4, 0.4)
+    xy = np.array([5.0, 0.0]) + rng.normal(0, 0.15, (len(t), 2))
+    tr = sc.Trajectory(1, t, xy)
+    times = np.arange(0, 16, 1 / s.render_hz)
+    poses = sc.following_poses(tr, times, np.array([1.0, 0.0]), s)
+    xy_cam, speed, yaw_rate = _pose_motion(poses, s.render_hz)
+    assert yaw_rate.max() <= s.follow_max_yaw_rate_dps + 1e-6
+    assert np.hypot(*(xy_cam - xy_cam[0]).T).max() < 1.0   # it creeps closer (it never backs off)
+    around = np.degrees(np.arctan2(xy_cam[:, 1], xy_cam[:, 0] - 5.0))     # where it stands round the spot
+    assert np.ptp(np.unwrap(around, period=360)) < 10.0
+
+
 def test_keypoint_plausibility():
     s = ScenesSettings(bank_min_keypoints=4)
     kp = np.zeros((17, 3), np.float32)

@@ -91,8 +91,8 @@ def gap_settings(name):
     return settings_for(name)
 
 
-def depth_sort_max_age_frames(s: TrackingSettings) -> int:
-    return int(round(s.depth_sort.max_age_s / s.depth_sort.frame_period_s))
+def frames_of_seconds(section, seconds: float) -> int:
+    return int(round(seconds / section.frame_period_s))
 
 
 def test_person_missing_fewer_than_max_age_frames_keeps_id(name):
@@ -111,8 +111,9 @@ def test_person_missing_fewer_than_max_age_frames_keeps_id(name):
 
 def test_person_missing_longer_than_max_age_gets_a_new_id(name):
     s = gap_settings(name)
-    limit = {"sort": s.sort.max_age, "depth_sort": depth_sort_max_age_frames(s),
-             "bytetrack": s.bytetrack.max_lost, "appearance": s.appearance.max_age}[name]
+    limit = {"sort": s.sort.max_age, "depth_sort": frames_of_seconds(s.depth_sort, s.depth_sort.max_age_s),
+             "bytetrack": frames_of_seconds(s.bytetrack, s.bytetrack.max_lost_s),
+             "appearance": s.appearance.max_age}[name]
     tr = make_tracker(s)
     ids = set()
     for f in range(10):
@@ -215,8 +216,9 @@ def test_depth_sort_reports_a_confirmed_track_at_once_after_coasting(keep):
         assert seen[13:13 + k] == [[]] * k and seen[13 + k:] == [[1]] * (7 - k)
 
 
-def test_depth_sort_max_age_is_seconds_of_the_frames_clock():
-    s = settings_for("depth_sort", max_age_s=1.0)
+@pytest.mark.parametrize("name_, key", [("depth_sort", "max_age_s"), ("bytetrack", "max_lost_s")])
+def test_track_life_is_seconds_of_the_frames_clock(name_, key):
+    s = settings_for(name_, **{key: 1.0})
     # At 10 Hz one second is 10 frames: a 6-frame gap is bridged ...
     seen = _occluded_walker(make_tracker(s), frame_t=0.1, gap=range(10, 16), n=24)
     assert {i for ids in seen for i in ids} == {1}
@@ -385,8 +387,8 @@ PERTURB = {
                    "process_accel_mps2": 12.5, "frame_period_s": 0.04},
     "bytetrack": {"high_threshold": 0.8, "low_threshold": 0.4, "new_track_threshold": 0.9,
                   "first_iou_threshold": 0.6, "second_iou_threshold": 0.95, "unconfirmed_iou_threshold": 0.7,
-                  "fuse_score": False, "max_lost": 2, "std_weight_position": 0.2,
-                  "std_weight_velocity": 0.1},
+                  "fuse_score": False, "max_lost_s": 0.4, "std_weight_position": 0.2,
+                  "std_weight_velocity": 0.1, "frame_period_s": 0.04},
     "appearance": {"max_age": 2, "n_init": 1, "max_cosine_distance": 0.05, "gate_probability": 0.9999,
                    "max_iou_distance": 0.3, "gallery_budget": 1, "std_weight_position": 0.2,
                    "std_weight_velocity": 0.1},

@@ -1,7 +1,7 @@
 """Benchmark scenes: real people composited along real ETH/UCY trajectories, seen by a robot camera.
 
 ``make_scene`` picks a target person and a time window in a scene of ``groups/``, places
-the virtual camera of ``edge_app.eval.sim`` (still, or following the target at 1.4 m),
+the virtual camera of ``edge_app.eval.sim`` (still, or a robot following the target at 1.4 m),
 dresses everyone in a sprite of the bank (``edge_app.eval.sprites``: the target wears the
 ccf positives, the nearest people and the walkers that cross between camera and target wear
 the ccf look-alikes, a group may share one style), and paints each frame far to near onto
@@ -123,19 +123,46 @@ def still_pose(target: Trajectory, t0: float, side: int, fallback_heading: np.nd
     return _pose(target.at(t0) - s.still_start_distance_m * view, view, s)
 
 
+FOLLOW_SUBSTEPS = 10       # control steps per rendered frame of the following robot
+
+
 def following_poses(target: Trajectory, times: np.ndarray, fallback_heading: np.ndarray,
                     s: ScenesSettings) -> list[CameraPose]:
-    """``follow_distance_m`` behind the target, looking along its (smoothed) walking direction."""
-    poses = []
+    """A differential-drive robot that follows the target at ``follow_distance_m``.
+
+    It turns to face the target and drives towards it while farther than the follow
+    distance (plus the target's own speed away from it, which it measures), within speed,
+    acceleration and turn-rate limits of a mobile base. It starts ``follow_distance_m``
+    behind the target, facing it, at its walking speed. Before, the camera was put behind
+    the target's walking direction each frame: a target shuffling in place sent it round
+    the target at 3 m/s and 125 deg/s, which no robot does."""
+    dt = 1.0 / s.render_hz / FOLLOW_SUBSTEPS
+    tau = s.follow_response_s
+    w_max, dw_max = math.radians(s.follow_max_yaw_rate_dps), math.radians(s.follow_max_yaw_accel_dps2)
     heading = target.heading(float(times[0]) + HEADING_WINDOW_S / 2)
     heading = fallback_heading if heading is None else heading
-    for t in times:
-        h = target.heading(float(t))
-        if h is not None:
-            mixed = (1.0 - s.heading_smoothing) * heading + s.heading_smoothing * h
-            if np.hypot(*mixed) > 1e-6:
-                heading = mixed / np.hypot(*mixed)
-        poses.append(_pose(target.at(float(t)) - s.follow_distance_m * heading, heading, s))
+    pos = target.at(float(times[0])) - s.follow_distance_m * heading
+    yaw = math.atan2(float(heading[1]), float(heading[0]))
+    walk = (target.at(float(times[0]) + HEADING_WINDOW_S) - target.at(float(times[0]))) / HEADING_WINDOW_S
+    v, w = float(np.clip(walk @ heading, 0.0, s.follow_max_speed_mps)), 0.0
+    poses = []
+    for k in range(len(times)):
+        for i in range(FOLLOW_SUBSTEPS if k else 0):
+            t = float(times[k - 1]) + i * dt
+            goal = target.at(t)
+            to_goal = goal - pos
+            dist = float(np.hypot(*to_goal))
+            bearing = math.atan2(float(to_goal[1]), float(to_goal[0])) - yaw
+            bearing = math.atan2(math.sin(bearing), math.cos(bearing))
+            away = (target.at(t + dt) - goal) / dt @ (to_goal / max(dist, 1e-9))
+            v_cmd = np.clip((max(away, 0.0) + (dist - s.follow_distance_m) / tau) * max(math.cos(bearing), 0.0),
+                            0.0, s.follow_max_speed_mps)
+            w_cmd = np.clip(bearing / tau, -w_max, w_max)
+            v += float(np.clip(v_cmd - v, -s.follow_max_accel_mps2 * dt, s.follow_max_accel_mps2 * dt))
+            w += float(np.clip(w_cmd - w, -dw_max * dt, dw_max * dt))
+            pos = pos + v * dt * np.array([math.cos(yaw), math.sin(yaw)])
+            yaw += w * dt
+        poses.append(_pose(pos, np.array([math.cos(yaw), math.sin(yaw)]), s))
     return poses
 
 

@@ -27,9 +27,17 @@ class ScenesSettings:
                              source="geometry of the defaults (whole person in view at 1.4 m)")
     follow_distance_m: float = param(1.4, "'following' camera: distance behind the target", min=0.3,
                                      source="OCBP paper (robot follows at 1.4 m)")
-    heading_smoothing: float = param(0.3, "'following' camera: weight of the newest walking direction "
-                                     "in the camera heading (exponential smoothing per frame)",
-                                     min=0.01, max=1.0, source=OURS)
+    follow_max_speed_mps: float = param(1.5, "'following' robot: top speed (above walking speed, or it "
+                                        "falls behind)", min=0.1, source="walking speed 1.3-1.4 m/s")
+    follow_max_accel_mps2: float = param(2.5, "'following' robot: linear acceleration limit", min=0.1,
+                                         source="ROS base_local_planner acc_lim_x default")
+    follow_max_yaw_rate_dps: float = param(57.3, "'following' robot: turn-rate limit (deg/s)", min=1.0,
+                                           source="ROS base_local_planner max_vel_theta default 1.0 rad/s")
+    follow_max_yaw_accel_dps2: float = param(183.3, "'following' robot: turn acceleration limit (deg/s^2)",
+                                             min=1.0, source="ROS base_local_planner acc_lim_theta "
+                                             "default 3.2 rad/s^2")
+    follow_response_s: float = param(1.0, "'following' robot: time constant in which it closes a "
+                                     "distance or bearing error", min=0.05, source=OURS)
     still_start_distance_m: float = param(2.5, "'still' camera: distance to the target at the first "
                                           "frame (it is then the person nearest the image centre, "
                                           "which is how the pipeline selects it)", min=0.5, source=OURS)

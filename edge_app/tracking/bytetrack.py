@@ -6,7 +6,9 @@
 3. tracks born last frame (unconfirmed) vs the remaining high-score detections; an
    unconfirmed track that misses is deleted;
 4. remaining high detections above ``new_track_threshold`` start unconfirmed tracks (on
-   the first frame they are confirmed at once); lost tracks are deleted after ``max_lost``.
+   the first frame they are confirmed at once); lost tracks are deleted after ``max_lost_s``
+   seconds, counted in whole frames of the current frame period (ByteTrack keeps
+   ``track_buffer`` 30 frames at 30 fps and scales it by ``frame_rate / 30``).
 Reported: confirmed tracks matched this frame. Ids are given when a track is confirmed.
 """
 from __future__ import annotations
@@ -15,6 +17,7 @@ import numpy as np
 
 from edge_app.tracking.assignment import iou_matrix, linear_assignment
 from edge_app.tracking.boxes import xyah_to_xyxy, xyxy_to_xyah
+from edge_app.tracking.frame_clock import FrameClock, frames_in
 from edge_app.tracking.settings import ByteTrackSettings
 from edge_app.tracking.track_store import TrackRecord, TrackStore, make_track
 from edge_app.tracking.validation import validate_detections
@@ -33,6 +36,7 @@ class ByteTracker:
         self.settings = settings or ByteTrackSettings()
         self.min_box_px = min_box_px
         self.filter = XyahFilter(self.settings.std_weight_position, self.settings.std_weight_velocity)
+        self._clock = FrameClock(self.settings.frame_period_s)
         self.reset()
 
     def reset(self):
@@ -40,6 +44,7 @@ class ByteTracker:
         self._store = TrackStore(8)
         self._next_id = 1
         self._frame_count = 0
+        self._clock.reset()
 
     def _associate(self, tracks, dets, boxes, predicted, min_iou, weights=None):
         """Match track rows ``tracks`` to detection rows ``dets``: returns (pairs, left tracks, left dets)."""
@@ -56,6 +61,7 @@ class ByteTracker:
         validate_detections(detections, self.min_box_px)
         s = self.settings
         self._frame_count += 1
+        max_lost = frames_in(s.max_lost_s, self._clock.period(frame))
         st = self._store
         boxes = np.asarray(detections.boxes, dtype=np.float64)
         scores = np.asarray(detections.scores, dtype=np.float64)
@@ -104,7 +110,7 @@ class ByteTracker:
         keep = np.ones(len(st), dtype=bool)
         keep[dead_unconfirmed] = False
         for i, r in enumerate(st.records):
-            if r.time_since_update > s.max_lost:
+            if r.time_since_update > max_lost:
                 keep[i] = False
         st.keep(keep)
 

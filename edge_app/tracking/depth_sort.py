@@ -27,6 +27,7 @@ import numpy as np
 
 from edge_app.tracking.assignment import assign_then_gate, chi2_gate, iou_matrix
 from edge_app.tracking.boxes import uvsr_to_xyxy, xyxy_to_uvsr
+from edge_app.tracking.frame_clock import FrameClock, frames_in
 from edge_app.tracking.kalman import KalmanFilter, constant_velocity_model
 from edge_app.tracking.settings import DepthSortSettings
 from edge_app.tracking.sort import SORT_INITIAL_VAR, SORT_MEASUREMENT_VAR, SORT_PROCESS_VAR
@@ -56,6 +57,7 @@ class DepthSortTracker:
         self._H_box = self.kf.H[:4]
         self._H_xz = self.kf.H[4:]
         self._pi2 = s.position_init_std_m ** 2
+        self._clock = FrameClock(s.frame_period_s)
         self.reset()
 
     def _initial_cov(self, dt: float) -> np.ndarray:
@@ -74,24 +76,16 @@ class DepthSortTracker:
         self._store = TrackStore(self.kf.state_size)
         self._next_id = 1
         self._frame_count = 0
-        self._last_t = None
+        self._clock.reset()
 
     def _predict(self, dt: float):
         # state index 2 is the box area s, 8 its velocity
         self._store.predict_sort_style(self.kf, self._process_noise(dt), area=2, area_velocity=8)
 
-    def _frame_period(self, frame: Frame | None) -> float:
-        dt = self.settings.frame_period_s
-        if frame is not None:
-            if self._last_t is not None and frame.t > self._last_t:
-                dt = frame.t - self._last_t
-            self._last_t = frame.t
-        return dt
-
     def update(self, detections: Detections, frame: Frame | None = None) -> list[Track]:
         validate_detections(detections, self.min_box_px)
         s = self.settings
-        dt = self._frame_period(frame)
+        dt = self._clock.period(frame)
         self._frame_count += 1
         self._predict(dt)
         st = self._store
@@ -127,12 +121,9 @@ class DepthSortTracker:
                 if r.extra["has_xz"]:
                     v[[0, 2]] = st.mean[i, XZ_VELOCITY] / dt
                 out.append(make_track(r, states[i], v))
-        st.keep(np.array([r.time_since_update <= self.max_age_frames(dt) for r in st.records], dtype=bool))
+        max_age = frames_in(self.settings.max_age_s, dt)
+        st.keep(np.array([r.time_since_update <= max_age for r in st.records], dtype=bool))
         return out
-
-    def max_age_frames(self, dt: float) -> int:
-        """``max_age_s`` in whole frames of period ``dt`` (s)."""
-        return int(round(self.settings.max_age_s / dt))
 
     def _correct(self, det, boxes, xz, has_pos, track_pos, matches, P0):
         st = self._store

@@ -32,8 +32,11 @@ class ByteTrackSettings:
                                              min=0.0, max=1.0, source="ByteTrack code (0.7 on 1-IoU)")
     fuse_score: bool = param(True, "first association uses IoU x detection score",
                              source="ByteTrack code (MOT17 setting)")
-    max_lost: int = param(30, "frames a lost track is kept for re-association (track_buffer)",
-                          min=0, source="ByteTrack paper (30 frames)")
+    max_lost_s: float = param(1.0, "seconds a lost track is kept for re-association (whole frames: "
+                              "round(max_lost_s / frame period); 5 frames at 5 Hz)", min=0.0,
+                              source="ByteTrack track_buffer 30 frames at 30 fps, scaled by frame_rate / 30")
+    frame_period_s: float = param(0.2, "seconds per frame when frames carry no time stamps", min=1e-4,
+                                  source="main loop rate (5 Hz)")
     std_weight_position: float = param(1.0 / 20, "process/measurement noise, fraction of box height",
                                        min=0.0, source="DeepSORT/ByteTrack Kalman filter")
     std_weight_velocity: float = param(1.0 / 160, "velocity process noise, fraction of box height",
