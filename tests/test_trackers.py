@@ -227,6 +227,21 @@ def test_track_life_is_seconds_of_the_frames_clock(name_, key):
     assert {i for ids in seen for i in ids} == {1, 2}
 
 
+def test_depth_sort_predicts_across_a_dropped_frame():
+    """A walker crossing at 1.5 m/s, 3 m away, seen at 5 Hz; frame 8 is dropped (the next one
+    comes 0.4 s later). The track must predict the 0.6 m it walked and report 1.5 m/s."""
+    tr = make_tracker(settings_for("depth_sort"))
+    fx, z, speed = 400.0, 3.0, 1.5
+    for f in [k for k in range(14) if k != 8]:
+        x = -1.0 + speed * 0.2 * f
+        u = 320 + fx * x / z
+        out = tr.update(dets(f, [box(u, 240, w=60, h=170)], xyz=[[x, 0.0, z]]),
+                        Frame(index=f, t=0.2 * f, bgr=None))
+        assert [t.id for t in out] == [1], f
+        if f >= 5:
+            assert out[0].velocity[0] == pytest.approx(speed, rel=0.1), f
+
+
 @pytest.mark.parametrize("name_", ["sort", "depth_sort"])
 def test_coasting_track_is_not_taken_by_a_person_at_another_depth(name_):
     """The target (3 m) is hidden for 3 frames by a nearer person (1.6 m) seen only then,

@@ -11,7 +11,8 @@ IoU alone (at least ``iou_threshold``), as plain SORT; a track gets its (x, z) f
 first detection that has one. The matching is SORT's (least total cost over all pairs, then
 pairs outside their gate dropped). The (x, z) motion noise is physical: white-noise
 acceleration (m/s^2) and an initial velocity spread (m/s), turned into per-frame noise with
-the current frame period.
+the current frame period; when that period changes (a dropped frame) the per-frame
+velocities are rescaled to it.
 Reporting follows SORT: a track is reported when matched and confirmed (``min_hits``
 consecutive hits after its first frame), and during the first ``min_hits`` frames of a run
 every matched track is. With ``keep_confirmed`` a confirmed track stays confirmed through a
@@ -37,6 +38,7 @@ from edge_app.types import Detections, Frame, Track
 
 XZ = np.array([4, 5])            # state rows of x, z
 XZ_VELOCITY = np.array([9, 10])  # state rows of x', z'
+VELOCITY = np.arange(6, 11)      # state rows of every velocity (per frame)
 POSITION_DOF = 2
 
 
@@ -77,6 +79,20 @@ class DepthSortTracker:
         self._next_id = 1
         self._frame_count = 0
         self._clock.reset()
+        self._period = None
+
+    def _rescale_velocities(self, dt: float):
+        """Velocities are steps per frame: when the frame period changes (a frame dropped
+        or late), each step is rescaled to the new period so the prediction spans the time
+        that passed (and the reported m/s stays right)."""
+        prev, self._period = self._period, dt
+        st = self._store
+        if prev is None or dt == prev or not len(st):
+            return
+        k = dt / prev
+        st.mean[:, VELOCITY] *= k
+        st.cov[:, VELOCITY, :] *= k
+        st.cov[:, :, VELOCITY] *= k
 
     def _predict(self, dt: float):
         # state index 2 is the box area s, 8 its velocity
@@ -87,6 +103,7 @@ class DepthSortTracker:
         s = self.settings
         dt = self._clock.period(frame)
         self._frame_count += 1
+        self._rescale_velocities(dt)
         self._predict(dt)
         st = self._store
         boxes = np.asarray(detections.boxes, dtype=np.float64)
