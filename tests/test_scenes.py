@@ -238,6 +238,17 @@ def test_following_robot_keeps_its_distance_within_a_mobile_base_limits():
         assert abs(np.degrees(np.arctan2(to[1], to[0]) - p.yaw)) < 3.0
 
 
+def test_following_robot_backs_off_a_target_coming_closer():
+    s = ScenesSettings()
+    times = np.arange(0, 8, 1 / s.render_hz)
+    # Stands 3 s, then walks 2.4 m back towards the robot (0.8 m/s), then stands.
+    tr = sc.Trajectory(1, np.array([0.0, 3.0, 6.0, 8.0]), np.array([[5.0, 0.0], [5.0, 0.0], [2.6, 0.0], [2.6, 0.0]]))
+    poses = sc.following_poses(tr, times, np.array([1.0, 0.0]), s)
+    dist = np.array([np.hypot(*(tr.at(t) - [p.x, p.y])) for t, p in zip(times, poses)])
+    assert dist.min() > s.follow_distance_m - 0.3                     # never closer than ~1.1 m
+    assert dist[-3:] == pytest.approx(s.follow_distance_m, abs=0.1)
+
+
 def test_following_robot_does_not_circle_a_target_shuffling_in_place():
     """A standing target that steps 0.3 m this way and that (as ETH's annotations do) must not
     send the robot round it: it stays put and turns a little to face it."""
@@ -250,7 +261,7 @@ def test_following_robot_does_not_circle_a_target_shuffling_in_place():
     poses = sc.following_poses(tr, times, np.array([1.0, 0.0]), s)
     xy_cam, speed, yaw_rate = _pose_motion(poses, s.render_hz)
     assert yaw_rate.max() <= s.follow_max_yaw_rate_dps + 1e-6
-    assert np.hypot(*(xy_cam - xy_cam[0]).T).max() < 1.0   # it creeps closer (it never backs off)
+    assert np.hypot(*(xy_cam - xy_cam[0]).T).max() < 0.6
     around = np.degrees(np.arctan2(xy_cam[:, 1], xy_cam[:, 0] - 5.0))     # where it stands round the spot
     assert np.ptp(np.unwrap(around, period=360)) < 10.0
 

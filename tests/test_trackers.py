@@ -179,6 +179,43 @@ def test_depth_sort_without_depth_is_plain_sort():
             assert np.isnan(td.velocity).all()  # no made-up camera-frame velocity
 
 
+def test_depth_sort_prefers_the_detection_whose_position_agrees_to_one_without_depth():
+    """The defect of the benchmark scene eth following (frame 18): a walker's track met its own
+    detection (IoU 0.50, position agreeing, d^2 0.3) and a fragment without depth (IoU 0.31);
+    charged -IoU alone, the fragment was cheaper and took the track, and the walker's own
+    detection started a new track, hidden for min_hits frames."""
+    tr = make_tracker(settings_for("depth_sort"))
+    for f in range(6):
+        out = tr.update(dets(f, [box(300 + 10 * f, 240)], xyz=[[0.5 + 0.05 * f, 0.0, 4.0]]))
+    assert [t.id for t in out] == [1]
+    f = 6
+    own = box(300 + 10 * f + 25, 240)     # IoU ~0.4 with the prediction, position where expected
+    fragment = box(300 + 10 * f, 200, h=110)  # inside the predicted box, IoU ~0.57, no depth
+    out = tr.update(dets(f, [fragment, own], xyz=[[np.nan] * 3, [0.5 + 0.05 * f, 0.0, 4.0]]))
+    assert {t.id: t.det_index for t in out}.get(1) == 1
+
+
+def test_depth_sort_pair_outside_the_gate_cannot_push_a_good_pair_out():
+    """The defect of the benchmark scene hotel following (frame 41): the target's track met
+    its detection (d^2 0); a person stepping in 0.8 m away and a walker's track 4 m away were
+    both far outside the gate. Solving over all pairs first (SORT's rule) took target track +
+    newcomer (d^2 15) and walker track + target detection (d^2 86) as cheaper than the walker
+    track + newcomer (d^2 136), then dropped both pairs: the target lost its track."""
+    tr = make_tracker(settings_for("depth_sort"))
+    fx = 376.7
+
+    def u(x, z):
+        return 320 + fx * x / z
+    for f in range(8):
+        xb, zb = -1.5 + 0.05 * f, 4.0 + 0.03 * f
+        b = [box(u(0, 1.44), 240, 200, 480), box(u(xb, zb), 240, 60, 180)]
+        out = tr.update(dets(f, b, xyz=[[0, 0, 1.44], [xb, 0, zb]]), Frame(index=f, t=0.2 * f, bgr=None))
+    assert [t.id for t in out] == [1, 2]
+    b = [box(u(0, 1.44), 240, 200, 480), box(u(-0.56, 0.82), 240, 300, 480)]
+    out = tr.update(dets(8, b, xyz=[[0, 0, 1.44], [-0.56, 0, 0.82]]), Frame(index=8, t=1.6, bgr=None))
+    assert {t.id: t.det_index for t in out} == {1: 0}
+
+
 def test_depth_sort_mixed_depth_never_crashes_and_copies_xyz():
     tr = make_tracker(settings_for("depth_sort"))
     for f in range(20):

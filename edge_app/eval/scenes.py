@@ -130,9 +130,9 @@ def following_poses(target: Trajectory, times: np.ndarray, fallback_heading: np.
                     s: ScenesSettings) -> list[CameraPose]:
     """A differential-drive robot that follows the target at ``follow_distance_m``.
 
-    It turns to face the target and drives towards it while farther than the follow
-    distance (plus the target's own speed away from it, which it measures), within speed,
-    acceleration and turn-rate limits of a mobile base. It starts ``follow_distance_m``
+    It turns to face the target and drives to keep the follow distance: forward while the
+    target is farther (or walks away), backward while it is nearer (or comes closer), within
+    speed, acceleration and turn-rate limits of a mobile base. It starts ``follow_distance_m``
     behind the target, facing it, at its walking speed. Before, the camera was put behind
     the target's walking direction each frame: a target shuffling in place sent it round
     the target at 3 m/s and 125 deg/s, which no robot does."""
@@ -155,8 +155,8 @@ def following_poses(target: Trajectory, times: np.ndarray, fallback_heading: np.
             bearing = math.atan2(float(to_goal[1]), float(to_goal[0])) - yaw
             bearing = math.atan2(math.sin(bearing), math.cos(bearing))
             away = (target.at(t + dt) - goal) / dt @ (to_goal / max(dist, 1e-9))
-            v_cmd = np.clip((max(away, 0.0) + (dist - s.follow_distance_m) / tau) * max(math.cos(bearing), 0.0),
-                            0.0, s.follow_max_speed_mps)
+            v_cmd = np.clip((away + (dist - s.follow_distance_m) / tau) * math.cos(bearing),
+                            -s.follow_max_speed_mps, s.follow_max_speed_mps)
             w_cmd = np.clip(bearing / tau, -w_max, w_max)
             v += float(np.clip(v_cmd - v, -s.follow_max_accel_mps2 * dt, s.follow_max_accel_mps2 * dt))
             w += float(np.clip(w_cmd - w, -dw_max * dt, dw_max * dt))

@@ -8,10 +8,11 @@ walking across moves more than a box width per frame, and a person half hidden b
 one is detected with a cut box: there IoU says little, the 3-D position does). A person
 without a position (``xyz`` NaN: no depth) or a track that never had one is associated on
 IoU alone (at least ``iou_threshold``), as plain SORT; a track gets its (x, z) from its
-first detection that has one. The matching is SORT's (least total cost over all pairs, then
-pairs outside their gate dropped). The (x, z) motion noise is physical: white-noise
-acceleration (m/s^2) and an initial velocity spread (m/s), turned into per-frame noise with
-the current frame period; when that period changes (a dropped frame) the per-frame
+first detection that has one. The matching is SORT's (least total cost over all pairs,
+then pairs outside their gate dropped) with ``d^2`` capped at the gate and a pair without
+a comparable position charged the gate, so that with no depth at all it is SORT's on IoU.
+The (x, z) motion noise is physical: white-noise acceleration (m/s^2) and an initial
+velocity spread (m/s), turned into per-frame noise with the current frame period; when that period changes (a dropped frame) the per-frame
 velocities are rescaled to it.
 Reporting follows SORT: a track is reported when matched and confirmed (``min_hits``
 consecutive hits after its first frame), and during the first ``min_hits`` frames of a run
@@ -115,13 +116,19 @@ class DepthSortTracker:
         track_pos = np.array([r.extra["has_xz"] for r in st.records], dtype=bool)
 
         iou = iou_matrix(boxes, uvsr_to_xyxy(st.mean[:, :4]))
-        cost = -iou
+        # d^2 enters the cost capped at the gate, and a pair that cannot be compared in (x, z)
+        # (either side without a position) is charged the gate. Uncapped, a pair dropped
+        # anyway could push a good pair out of the optimum by its size alone; charged
+        # nothing, a detection without depth (often a fragment of a hidden person) would
+        # win over one whose position agrees. With nobody's depth known every pair costs
+        # gate - IoU: SORT's matching exactly.
+        cost = self.gate - iou
         feasible = iou >= s.iou_threshold
         rows, cols = np.flatnonzero(has_pos), np.flatnonzero(track_pos)
         if len(rows) and len(cols):
             d2 = self.kf.mahalanobis_sq(st.mean[cols], st.cov[cols], xz[rows], self._R_xz, self._H_xz).T
             block = np.ix_(rows, cols)
-            cost[block] += d2
+            cost[block] = np.minimum(d2, self.gate) - iou[block]
             feasible[block] = d2 <= self.gate
         matches, new_rows, _ = assign_then_gate(cost, feasible)
         P0 = self._initial_cov(dt)
