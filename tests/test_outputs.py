@@ -96,6 +96,27 @@ def test_mcap_json_results_and_thumbnails_reopen(tmp_path):
     assert thumbs[1]["timestamp"] == {"sec": 0, "nsec": 200_000_000}
 
 
+@pytest.mark.parametrize("ros2", [False, True])
+def test_mcap_rotates_past_its_size_limit_into_complete_files(tmp_path, ros2):
+    from mcap.reader import make_reader
+
+    path = tmp_path / "results.mcap"
+    noise = np.random.default_rng(0).integers(0, 256, (120, 160, 3), dtype=np.uint8)  # JPEG ~10 kB
+    out = McapResults(path, ros2=ros2, thumbnails=True, thumbnail_width=160, chunk_kb=4,
+                      max_bytes=40_000, flush_every_s=0.0)
+    for i in range(30):
+        out.submit(record(i), noise, wait_s=5.0)
+    assert out.close() and out.errors == 0
+    assert out.rotations >= 2
+    old, new = read_results(tmp_path / "results.mcap.1"), read_results(path)
+    frames = [r["frame"] for r in old + new]          # the newest records, none lost at the seam
+    assert frames == list(range(30 - len(frames), 30)) and len(frames) < 30
+    for f in (tmp_path / "results.mcap.1", path):     # both finished: summary and index present
+        with open(f, "rb") as fh:
+            assert make_reader(fh).get_summary() is not None
+    assert 40_000 <= (tmp_path / "results.mcap.1").stat().st_size < 40_000 + 20_000
+
+
 def test_mcap_ros2_encoding_decodes_with_mcap_ros2(tmp_path):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory

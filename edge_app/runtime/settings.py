@@ -78,6 +78,8 @@ class OutputSettings:
     thumbnail_width: int = param(320, "thumbnail width in px (height keeps the aspect)", min=16)
     thumbnail_jpeg_quality: int = param(70, "thumbnail JPEG quality", min=1, max=100)
     mcap_chunk_kb: int = param(1024, "MCAP chunk size (a crash loses at most one chunk)", min=4)
+    mcap_max_mb: float = param(0.0, "finish results.mcap and keep it as results.mcap.1 beyond this "
+                               "size, then start a new one (0 = never; set it for `serve`)", min=0.0)
     zmq: bool = param(False, "publish results on a ZeroMQ PUB socket")
     zmq_endpoint: str = param("tcp://127.0.0.1:5560", "ZeroMQ PUB endpoint (bind)")
     zmq_topic: str = param("edge_app", "topic prefix: frames go out as '<topic>/frame', "

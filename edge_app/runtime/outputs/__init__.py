@@ -38,7 +38,8 @@ def open_outputs(settings, out_dir: Optional[str], fps: float, save_video: bool 
                 opened.append(McapResults(out / "results.mcap", settings.mcap_ros2,
                                           settings.mcap_thumbnails, settings.thumbnail_width,
                                           settings.thumbnail_jpeg_quality, settings.mcap_chunk_kb, q,
-                                          metadata, settings.flush_every_s))
+                                          metadata, settings.flush_every_s,
+                                          int(settings.mcap_max_mb * 1024 * 1024)))
             if save_video or settings.save_video:
                 from edge_app.runtime.outputs.video import VideoOutput
 

@@ -14,7 +14,9 @@ with a streaming reader (``read_results(path, partial=True)``) up to its last co
 chunk; the chunk in progress is written every ``flush_every_s``, so a crash loses at most
 that much. A failed write (disk full) cuts the file back to its last complete chunk and
 stops that recording (counted, the loop goes on); a file removed under the running output
-is started again at the next flush.
+is started again at the next flush. Past ``max_bytes`` (0 = never) the file is finished
+(summary and index written) and renamed ``<name>.1``, replacing the previous one, and a new
+file starts: a long-running service keeps at most two files' worth on disk.
 """
 from __future__ import annotations
 
@@ -115,7 +117,8 @@ class McapResults(ThreadedOutput):
 
     def __init__(self, path: str | Path, ros2: bool = False, thumbnails: bool = False,
                  thumbnail_width: int = 320, jpeg_quality: int = 70, chunk_kb: int = 1024,
-                 queue_size: int = 64, metadata: dict | None = None, flush_every_s: float = 1.0):
+                 queue_size: int = 64, metadata: dict | None = None, flush_every_s: float = 1.0,
+                 max_bytes: int = 0):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.ros2 = ros2
@@ -125,7 +128,9 @@ class McapResults(ThreadedOutput):
         self.jpeg_quality = jpeg_quality
         self.chunk = int(chunk_kb) * 1024
         self.metadata = metadata
+        self.max_bytes = int(max_bytes)
         self.reopened = 0
+        self.rotations = 0
         self.failed: str | None = None   # a write failed (disk full): the file ends at its last flush
         self._open()
         super().__init__(queue_size, flush_every_s)
@@ -206,9 +211,19 @@ class McapResults(ThreadedOutput):
             raise OSError(f"{self.path}: not writing after an earlier failure ({self.failed})")
         try:
             self._write_messages(record, image)
+            if self.max_bytes and self._fh.tell() >= self.max_bytes:
+                self._rotate()
         except OSError as e:
             self._fail(e)
             raise
+
+    def _rotate(self) -> None:
+        """Finish this file, keep it as ``<name>.1`` and start a new one."""
+        self._w.finish()
+        self._fh.close()
+        os.replace(self.path, self.path.with_name(self.path.name + ".1"))
+        self._open()
+        self.rotations += 1
 
     def _write_messages(self, record: dict, image) -> None:
         ns, sec, nsec = _stamp(record.get("t", 0.0))
@@ -258,7 +273,7 @@ class McapResults(ThreadedOutput):
         self._fh.close()
 
     def stats(self) -> dict:
-        return dict(super().stats(), reopened=self.reopened, failed=self.failed)
+        return dict(super().stats(), reopened=self.reopened, rotations=self.rotations, failed=self.failed)
 
 
 def read_results(path: str | Path, partial: bool = False) -> list:
