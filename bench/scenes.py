@@ -153,6 +153,50 @@ method, units or a reference implementation; no value was searched:
   frame; compensating depth_sort's tracks with it was tried and not kept: the followed target
   moves with the robot, and the real ETH annotations stand still and then step 0.6 m in
   0.2 s, so a world-frame track of the target was gated off it (target success 0.83-0.88).
+
+## Follow-up 4: a following camera that moves like a robot (this table)
+
+- eval.scenes (defect): the following camera was put 1.4 m behind the target's walking
+  direction every frame. The eth target (id 51) stands for 10 s and then shuffles 0.2-0.4 m
+  this way and that, as ETH's annotations do; each shuffle flipped its "walking direction"
+  and swung the camera round it: 3.0 m/s, 15 m/s^2 and 25 deg a frame (125 deg/s; hotel 10,
+  zara01 6 deg a frame). No robot moves so, and it is what cut the eth-following tracks
+  (people crossing the image at 150-170 px a frame). The camera is now a differential-drive
+  robot that pursues the target: it turns to face it and drives to keep 1.4 m (forward while
+  the target is farther or walks away, backward while it is nearer), within a mobile base's
+  limits (ROS base_local_planner defaults: 1.0 rad/s turn, 3.2 rad/s^2, 2.5 m/s^2; top speed
+  1.5 m/s, above walking speed). Measured on the recorded poses: eth following now turns at
+  most 2.3 deg a frame, hotel 2.3, zara01 2.9. Same targets and windows; the frames differ.
+  A first version that never backed off lost the eth and hotel targets when they stepped
+  back to 0.97 / 1.18 m (head out of the image, not detected; eth target 0.855).
+- tracking.depth_sort (defects, each traced frame by frame on these scenes): d^2 now enters
+  the cost capped at the gate, and a pair without a comparable position (either side has no
+  depth) is charged the gate. Uncapped (hotel following, frame 41), a newcomer 0.8 m away
+  (d^2 15 with the target's track) and a walker's track 4 m away (d^2 86 with the target's
+  detection) made "target track + newcomer, walker track + target" the cheapest full
+  assignment; both pairs were then dropped and the target lost its track. Charged nothing
+  (eth following, frame 18), a depth-less fragment (IoU 0.31) outbid a walker's own detection
+  (IoU 0.50, d^2 0.3), which started a new, hidden track. With no depth at all every pair
+  costs gate - IoU: SORT's matching exactly (TUD figures unchanged). Also: per-frame
+  velocities are rescaled when the frame period changes (a dropped frame in live mode), and
+  bytetrack's lost-track buffer is seconds of the frame clock (`max_lost_s` 1.0: ByteTrack's
+  30 frames at 30 fps; it was 30 frames = 6 s at 5 Hz).
+- depth_sort + OCBP target success (960): 1.000 on all six scenes, as before; with the
+  robot camera and before the depth_sort fixes: eth following 0.961, hotel following 0.921.
+- Group F1 on eth following: 0.526 vs 0.783 on exact boxes (gap 0.26, still beyond 0.10;
+  bytetrack 0.909, appearance 0.778). The window holds one true group (53 + 54, walking away
+  at 1.8 m/s) for 11 frames. depth_sort reports the pair from frame 15, two frames after the
+  exact boxes (13): each new track is hidden for min_hits = 3 detections. At frame 18 the
+  track of 53 takes a depth-less fragment over 53's own detection (both without depth: IoU
+  0.55 vs 0.48 with the predicted box, plain SORT), and at 21 a wrong pair (56 + 58) is
+  reported. Each frame moves the F1 by 0.05-0.09 in so short a window. The three frames
+  hold duplicate detections of 53 (YOLO at 960: scores 0.77 / 0.40 / 0.27, IoU 0.44-0.64
+  with each other): at one depth, each is taken as the other's occluder and none keeps a
+  depth pixel (tracking.positions: a tie hides the overlap from both). Not changed here.
+- At the default 640 (bench/results/scenes-640/, same code): target success 1.000 on five
+  scenes, zara01 still 0.672 (20 detector misses of the far target below about 80 px, as
+  before); group F1 eth following 0.800 vs 0.783 exact, zara01 still 0.711 vs 0.885 (the
+  far people are missed), the others within 0.10.
 """
 
 

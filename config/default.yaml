@@ -294,7 +294,7 @@ eval:
     focal_px: 376.7  # focal length fx = fy (px): 65 deg vertical FOV over 480 rows (80.7 deg horizontal over 640), 240 / tan(32.5 deg). A 1.7 m person 1.4 m ahead spans 60.3 deg vertically (1.2 m camera): the 55 deg of a 69 deg-HFOV 4:3 camera (f = 460) cuts the legs off at any pitch [source: RealSense D455 colour FOV 90 x 65 deg, 640x480 from 1280x800]
     camera_height_m: 1.2  # camera height above the ground [source: data README (robot camera 1.2 m high)]
     pitch_deg: 10.47  # camera pitch, positive looks down: centres a person_height_m person follow_distance_m ahead vertically, (atan(camera_height / d) - atan((person_height - camera_height) / d)) / 2 (eval.scenes.framing_pitch_deg) [source: geometry of the defaults (whole person in view at 1.4 m)]
-    follow_distance_m: 1.4  # 'following' camera: distance behind the target [source: OCBP paper (robot follows at 1.4 m)]
+    follow_distance_m: 1.4  # 'following' robot: the distance it keeps to the target [source: OCBP paper (robot follows at 1.4 m)]
     follow_max_speed_mps: 1.5  # 'following' robot: top speed (above walking speed, or it falls behind) [source: walking speed 1.3-1.4 m/s]
     follow_max_accel_mps2: 2.5  # 'following' robot: linear acceleration limit [source: ROS base_local_planner acc_lim_x default]
     follow_max_yaw_rate_dps: 57.3  # 'following' robot: turn-rate limit (deg/s) [source: ROS base_local_planner max_vel_theta default 1.0 rad/s]

@@ -25,7 +25,7 @@ class ScenesSettings:
                              "atan((person_height - camera_height) / d)) / 2 "
                              "(eval.scenes.framing_pitch_deg)", min=-45.0, max=45.0,
                              source="geometry of the defaults (whole person in view at 1.4 m)")
-    follow_distance_m: float = param(1.4, "'following' camera: distance behind the target", min=0.3,
+    follow_distance_m: float = param(1.4, "'following' robot: the distance it keeps to the target", min=0.3,
                                      source="OCBP paper (robot follows at 1.4 m)")
     follow_max_speed_mps: float = param(1.5, "'following' robot: top speed (above walking speed, or it "
                                         "falls behind)", min=0.1, source="walking speed 1.3-1.4 m/s")
