@@ -168,8 +168,28 @@ def test_person_hidden_but_for_the_occluders_pixels_is_nan_never_the_occluders_d
     assert xyz[1, 2] == pytest.approx(2.0)
     assert not (xyz[0, 2] == pytest.approx(2.0))
     # Its exclusive pixels read nothing, so it is measured on all of them (the crosser's 2 m):
-    # a tie with the crosser, and a tie hides the overlap from both: nothing is left for it.
+    # a tie with the crosser, who was measured on its own pixels and keeps the overlap.
     assert np.isnan(xyz[0]).all()
+    # Even as the more confident detection it does not win the tie: its depth was not its own.
+    xyz = person_xyz(np.array([TARGET_BOX, CROSSER_BOX]), np.stack([target, crosser]), d, K,
+                     scores=np.array([0.9, 0.5]))
+    assert np.isnan(xyz[0]).all() and xyz[1, 2] == pytest.approx(2.0)
+
+
+def test_duplicate_detections_of_one_person_the_most_confident_keeps_the_depth():
+    """The defect of the benchmark scene eth following at 960 (frame 18): three detections of
+    one person at 5.4 m (scores 0.77 / 0.40 / 0.27) cover each other's keypoints; at one depth
+    each was the others' occluder and none kept a pixel."""
+    d = np.full((480, 640), 9.0, np.float32)
+    d[130:260, 428:482] = 5.4
+    boxes = np.array([[429.0, 135, 481, 254], [428, 134, 455, 241], [443, 134, 478, 251]])
+    kp = np.stack([kpts_at((440, 160), (468, 160), (445, 200), (465, 200))] * 3)
+    xyz = person_xyz(boxes, kp, d, K, scores=np.array([0.77, 0.40, 0.27]))
+    assert xyz[0, 2] == pytest.approx(5.4)
+    assert np.isnan(xyz[1:]).all()                 # the fragments are left without the shared pixels
+    assert np.isnan(person_xyz(boxes, kp, d, K)).all()   # no scores: no tie is settled
+    with pytest.raises(ValueError, match="scores"):
+        person_xyz(boxes, kp, d, K, scores=np.array([0.5]))
 
 
 def test_nearer_person_inside_a_farther_persons_box_keeps_its_depth():

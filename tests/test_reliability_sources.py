@@ -156,7 +156,7 @@ class DepthSource(SyntheticSource):
 def _positions_stage(stages):
     from edge_app.tracking.positions import person_xyz
 
-    stages.positions = lambda b, k, d, K: person_xyz(b, k, d, K)
+    stages.positions = lambda det, d, K: person_xyz(det.boxes, det.keypoints, d, K, scores=det.scores)
     return stages
 
 

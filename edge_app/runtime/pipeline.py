@@ -61,7 +61,7 @@ class Stages:
     tracker: Any = None
     groups: Any = None
     target: Any = None
-    positions: Optional[Callable] = None   # (boxes, keypoints, depth, intrinsics) -> [N, 3]
+    positions: Optional[Callable] = None   # (detections, depth, intrinsics) -> [N, 3]
     sanitize: Optional[Callable] = None    # detections -> (detections, n_dropped)
     want_maps: bool = False                # the target needs the embedder's feature maps
     missing: dict = field(default_factory=dict)
@@ -120,7 +120,8 @@ def build_stages(cfg) -> Stages:
 
     st.tracker = make_tracker(cfg.tracking)
     st.sanitize = lambda det: sanitize_detections(det, cfg.tracking.min_box_px)
-    st.positions = lambda b, k, d, K: person_xyz(b, k, d, K, cfg.tracking.positions)
+    st.positions = lambda det, depth, K: person_xyz(det.boxes, det.keypoints, depth, K, cfg.tracking.positions,
+                                                    scores=det.scores)
     need_embedder = cfg.tracking.tracker == "appearance" or cfg.reid.enabled
     if cfg.embedder.enabled and need_embedder:
         from edge_app.inference.embedder import Embedder
@@ -294,7 +295,7 @@ class Pipeline:
                 det, n_bad = st.sanitize(det)   # NaN/inf/empty boxes: dropped and counted
                 self.dropped_detections += n_bad
             if st.positions is not None and frame.depth is not None and frame.intrinsics is not None:
-                det.xyz = st.positions(det.boxes, det.keypoints, frame.depth, frame.intrinsics)
+                det.xyz = st.positions(det, frame.depth, frame.intrinsics)
         maps = None
         if st.embedder is not None:
             with sw("embed"):

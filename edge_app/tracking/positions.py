@@ -10,9 +10,14 @@ centre) through the colour intrinsics. Where nothing is usable the row is NaN: n
 Occlusion: where two boxes overlap, the overlap's pixels belong to the nearer person, so a
 partly hidden person must not read its occluder's depth. Each person is first measured on
 the pixels no other box covers (its exclusive depth; where it has none, on all its pixels);
-a box whose person is nearer (or as near) by that measure is an occluder, and the person's
-depth is then measured with its occluders' pixels left out (NaN when nothing else is left).
-The nearest person of an overlap keeps every pixel of its box.
+a box whose person is nearer by that measure is an occluder, and the person's depth is
+then measured with its occluders' pixels left out (NaN when nothing else is left). The
+nearest person of an overlap keeps every pixel of its box. Two at the same depth read the
+same surface: duplicate detections of one person, or a hidden person whose every own pixel
+reads its occluder. The overlap then goes to the one measured on its own pixels, then to
+the more confident detection (``scores``), and the other is left without it; a tie on all
+three hides the overlap from both. (Real depth noise breaks such ties at random; rendered
+depth, flat per person, makes them exact, and duplicates used to lose every pixel.)
 """
 from __future__ import annotations
 
@@ -100,13 +105,15 @@ def _overlaps(boxes: np.ndarray) -> np.ndarray:
 
 
 def person_xyz(boxes: np.ndarray, keypoints: Optional[np.ndarray], depth: Optional[np.ndarray],
-               intrinsics: Optional[Intrinsics], settings: PositionSettings | None = None) -> np.ndarray:
+               intrinsics: Optional[Intrinsics], settings: PositionSettings | None = None,
+               scores: Optional[np.ndarray] = None) -> np.ndarray:
     """Camera-frame ``[N, 3]`` metres (OpenCV axes) of each person; NaN rows where unknown.
 
     ``boxes`` are colour-image x1 y1 x2 y2 of every person in the frame (the others' boxes
     decide who hides whom: see the module doc), ``keypoints [N, 17, 3]`` (x, y, conf) or None,
     ``depth`` float metres aligned to the colour image (it may have another resolution:
-    pixel coordinates are scaled by ``depth.shape / (intrinsics.height, intrinsics.width)``).
+    pixel coordinates are scaled by ``depth.shape / (intrinsics.height, intrinsics.width)``),
+    ``scores [N]`` the detection confidences (they settle ties of depth; None: no tie is settled).
     """
     s = settings or PositionSettings()
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
@@ -124,16 +131,21 @@ def person_xyz(boxes: np.ndarray, keypoints: Optional[np.ndarray], depth: Option
     overlap = _overlaps(np.where(ok[:, None], boxes, 0.0)) & ok[:, None] & ok[None, :]
     # Pass 1: who is nearer, from each person's own (unshared) pixels.
     ref = np.full(len(boxes), np.nan)
+    own = np.zeros(len(boxes), dtype=bool)      # ref read on the person's own pixels
     for i in np.flatnonzero(overlap.any(axis=1)):
-        found = _measure(i, boxes, keypoints, depth, scale, in_depth[overlap[i]], s) \
-            or _measure(i, boxes, keypoints, depth, scale, NO_BLOCKERS, s)
+        found = _measure(i, boxes, keypoints, depth, scale, in_depth[overlap[i]], s)
+        own[i] = found is not None
+        found = found or _measure(i, boxes, keypoints, depth, scale, NO_BLOCKERS, s)
         if found is not None:
             ref[i] = found[0]
+    conf = np.zeros(len(boxes)) if scores is None else np.asarray(scores, dtype=np.float64).reshape(-1)
+    if conf.shape != (len(boxes),):
+        raise ValueError(f"scores have {conf.size} values for {len(boxes)} boxes")
     # Pass 2: each person measured without the pixels of the boxes in front of it.
     for i in np.flatnonzero(ok):
-        # A tie hides the overlap from both (it may be the occluded one reading its occluder);
         # NaN compares false: a person of unknown depth occludes no one.
-        occluders = overlap[i] & (ref <= ref[i])
+        tie_lost = (ref == ref[i]) & ((own > own[i]) | ((own == own[i]) & (conf >= conf[i])))
+        occluders = overlap[i] & ((ref < ref[i]) | tie_lost)
         found = _measure(i, boxes, keypoints, depth, scale, in_depth[occluders], s)
         if found is None:
             continue
