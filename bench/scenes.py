@@ -166,7 +166,8 @@ method, units or a reference implementation; no value was searched:
   the target is farther or walks away, backward while it is nearer), within a mobile base's
   limits (ROS base_local_planner defaults: 1.0 rad/s turn, 3.2 rad/s^2, 2.5 m/s^2; top speed
   1.5 m/s, above walking speed). Measured on the recorded poses: eth following now turns at
-  most 2.3 deg a frame, hotel 2.3, zara01 2.9. Same targets and windows; the frames differ.
+  most 2.1 deg a frame (0.8 m/s at most), hotel 2.3 (0.8 m/s), zara01 2.9 (1.3 m/s). Same
+  targets and windows; the frames differ.
   A first version that never backed off lost the eth and hotel targets when they stepped
   back to 0.97 / 1.18 m (head out of the image, not detected; eth target 0.855).
 - tracking.depth_sort (defects, each traced frame by frame on these scenes): d^2 now enters
@@ -183,16 +184,18 @@ method, units or a reference implementation; no value was searched:
   30 frames at 30 fps; it was 30 frames = 6 s at 5 Hz).
 - depth_sort + OCBP target success (960): 1.000 on all six scenes, as before; with the
   robot camera and before the depth_sort fixes: eth following 0.961, hotel following 0.921.
-- Group F1 on eth following: 0.526 vs 0.783 on exact boxes (gap 0.26, still beyond 0.10;
-  bytetrack 0.909, appearance 0.778). The window holds one true group (53 + 54, walking away
-  at 1.8 m/s) for 11 frames. depth_sort reports the pair from frame 15, two frames after the
-  exact boxes (13): each new track is hidden for min_hits = 3 detections. At frame 18 the
-  track of 53 takes a depth-less fragment over 53's own detection (both without depth: IoU
-  0.55 vs 0.48 with the predicted box, plain SORT), and at 21 a wrong pair (56 + 58) is
-  reported. Each frame moves the F1 by 0.05-0.09 in so short a window. The three frames
-  hold duplicate detections of 53 (YOLO at 960: scores 0.77 / 0.40 / 0.27, IoU 0.44-0.64
-  with each other): at one depth, each is taken as the other's occluder and none keeps a
-  depth pixel (tracking.positions: a tie hides the overlap from both). Not changed here.
+- tracking.positions (defect): at 960 YOLO gives duplicate detections of one person (eth
+  following, frame 18: scores 0.77 / 0.40 / 0.27, IoU 0.44-0.64 with each other). At one
+  depth each was taken as the others' occluder ("a tie hides the overlap from both") and none
+  kept a depth pixel, so the person's track took a depth-less fragment. A tie now goes to the
+  box measured on its own pixels, then to the more confident detection (real depth noise
+  breaks such ties at random; the rendered, flat-per-person depth makes them exact).
+- Group F1 on eth following (960): 0.526 before the positions fix, 0.632 after, vs 0.783 on
+  exact boxes: gap 0.151, still beyond 0.10 (bytetrack 0.909, appearance 0.778). The window
+  holds one true group (53 + 54, walking away at 1.8 m/s) for 11 frames, so each frame moves
+  the F1 by 0.05-0.09. depth_sort reports the pair from frame 15, two frames after the exact
+  boxes (13): each new track is hidden for min_hits = 3 detections. At frame 21 53's
+  detection is half as wide as before (27 px) and REGROUP pairs 56 + 58 instead.
 - At the default 640 (bench/results/scenes-640/, same code): target success 1.000 on five
   scenes, zara01 still 0.672 (20 detector misses of the far target below about 80 px, as
   before); group F1 eth following 0.800 vs 0.783 exact, zara01 still 0.711 vs 0.885 (the
