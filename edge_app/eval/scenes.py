@@ -133,9 +133,9 @@ def following_poses(target: Trajectory, times: np.ndarray, fallback_heading: np.
     It turns to face the target and drives to keep the follow distance: forward while the
     target is farther (or walks away), backward while it is nearer (or comes closer), within
     speed, acceleration and turn-rate limits of a mobile base. It starts ``follow_distance_m``
-    behind the target, facing it, at its walking speed. Before, the camera was put behind
-    the target's walking direction each frame: a target shuffling in place sent it round
-    the target at 3 m/s and 125 deg/s, which no robot does."""
+    behind the target, facing it, at its walking speed. (A camera put behind the target's
+    walking direction each frame instead circles a target shuffling in place, at up to
+    3 m/s and 125 deg/s on ETH: no robot moves so.)"""
     dt = 1.0 / s.render_hz / FOLLOW_SUBSTEPS
     tau = s.follow_response_s
     w_max, dw_max = math.radians(s.follow_max_yaw_rate_dps), math.radians(s.follow_max_yaw_accel_dps2)

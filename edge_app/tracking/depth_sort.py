@@ -12,8 +12,8 @@ first detection that has one. The matching is SORT's (least total cost over all 
 then pairs outside their gate dropped) with ``d^2`` capped at the gate and a pair without
 a comparable position charged the gate, so that with no depth at all it is SORT's on IoU.
 The (x, z) motion noise is physical: white-noise acceleration (m/s^2) and an initial
-velocity spread (m/s), turned into per-frame noise with the current frame period; when that period changes (a dropped frame) the per-frame
-velocities are rescaled to it.
+velocity spread (m/s), turned into per-frame noise with the current frame period; when
+that period changes (a dropped frame) the per-frame velocities are rescaled to it.
 Reporting follows SORT: a track is reported when matched and confirmed (``min_hits``
 consecutive hits after its first frame), and during the first ``min_hits`` frames of a run
 every matched track is. With ``keep_confirmed`` a confirmed track stays confirmed through a

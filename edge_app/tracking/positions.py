@@ -17,7 +17,7 @@ same surface: duplicate detections of one person, or a hidden person whose every
 reads its occluder. The overlap then goes to the one measured on its own pixels, then to
 the more confident detection (``scores``), and the other is left without it; a tie on all
 three hides the overlap from both. (Real depth noise breaks such ties at random; rendered
-depth, flat per person, makes them exact, and duplicates used to lose every pixel.)
+depth, flat per person, makes them exact: duplicates would otherwise lose every pixel.)
 """
 from __future__ import annotations
 
