@@ -145,10 +145,10 @@ def following_poses(target: Trajectory, times: np.ndarray, fallback_heading: np.
     yaw = math.atan2(float(heading[1]), float(heading[0]))
     walk = (target.at(float(times[0]) + HEADING_WINDOW_S) - target.at(float(times[0]))) / HEADING_WINDOW_S
     v, w = float(np.clip(walk @ heading, 0.0, s.follow_max_speed_mps)), 0.0
-    poses = []
-    for k in range(len(times)):
-        for i in range(FOLLOW_SUBSTEPS if k else 0):
-            t = float(times[k - 1]) + i * dt
+    poses = [_pose(pos, np.array([math.cos(yaw), math.sin(yaw)]), s)]
+    for t_prev in times[:-1]:
+        for i in range(FOLLOW_SUBSTEPS):
+            t = float(t_prev) + i * dt
             goal = target.at(t)
             to_goal = goal - pos
             dist = float(np.hypot(*to_goal))
