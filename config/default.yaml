@@ -257,6 +257,7 @@ outputs:
   thumbnail_jpeg_quality: 70  # thumbnail JPEG quality
   mcap_chunk_kb: 1024  # MCAP chunk size (a crash loses at most one chunk)
   mcap_max_mb: 0.0  # finish results.mcap and keep it as results.mcap.1 beyond this size, then start a new one (0 = never; set it for `serve`)
+  mcap_retry_s: 10.0  # after a failed write (disk full) an MCAP recording (results.mcap, the --record file) ends at its last chunk; this often its file is kept as <stem>.cut<N>.mcap and a new one is tried [source: chosen here (a few lost seconds per try, no churn on a full disk)]
   zmq: false  # publish results on a ZeroMQ PUB socket
   zmq_endpoint: tcp://127.0.0.1:5560  # ZeroMQ PUB endpoint (bind)
   zmq_topic: edge_app  # topic prefix: frames go out as '<topic>/frame', the target as '<topic>/target'

@@ -107,7 +107,7 @@ def test_mcap_rotates_past_its_size_limit_into_complete_files(tmp_path, ros2):
     for i in range(30):
         out.submit(record(i), noise, wait_s=5.0)
     assert out.close() and out.errors == 0
-    assert out.rotations >= 2
+    assert out.stats()["rotations"] >= 2
     old, new = read_results(tmp_path / "results.mcap.1"), read_results(path)
     frames = [r["frame"] for r in old + new]          # the newest records, none lost at the seam
     assert frames == list(range(30 - len(frames), 30)) and len(frames) < 30

@@ -114,7 +114,7 @@ def test_mcap_removed_while_running_starts_a_new_readable_file(tmp_path):
     assert _wait(lambda: out.written == 5)
     time.sleep(0.15)
     path.unlink()
-    assert _wait(lambda: out.reopened == 1)
+    assert _wait(lambda: out.stats()["reopened"] == 1)
     for i in range(5, 9):
         out.submit(record(i))
     assert out.close()
@@ -134,9 +134,10 @@ from edge_app.runtime.pipeline import Pipeline, RunRequest
 out = sys.argv[1]
 signal.signal(signal.SIGXFSZ, signal.SIG_IGN)      # a write past the limit then fails with EFBIG
 cfg = sort_config(runtime={"rate_hz": 20.0, "realtime": True},
-                  outputs={"mcap": True, "flush_every_s": 0.1, "mcap_chunk_kb": 4})
+                  outputs={"mcap": True, "flush_every_s": 0.1, "mcap_chunk_kb": 4, "mcap_retry_s": 0.5})
 pipe = Pipeline(cfg, make_stages(cfg), SyntheticSource(fps=100.0, live=True),
-                open_outputs(cfg.outputs, out, 20.0), RunRequest("synthetic", out, max_seconds=4.0))
+                open_outputs(cfg.outputs, out, 20.0, record_path=os.path.join(out, "raw.mcap")),
+                RunRequest("synthetic", out, max_seconds=4.0))
 soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
 marks = {}
 
@@ -156,7 +157,13 @@ print("RESULT " + json.dumps({"summary": s, "marks": marks}))
 """
 
 
-def test_disk_full_keeps_the_rate_and_leaves_no_broken_line_or_chunk(tmp_path):
+def test_disk_full_keeps_the_rate_and_leaves_no_broken_line_or_chunk_and_recording_resumes(tmp_path):
+    """The disk fills after 1 s and has room again 1.5 s later (a real EFBIG). jsonl keeps
+    its complete lines and goes on; each MCAP (results, raw frames) is cut at its last
+    chunk, kept as <stem>.cut1.mcap, and a new file takes the frames after the retry."""
+    from edge_app.sources.recording import RecordingSource
+    from edge_app.sources.settings import SourceSettings
+
     proc = subprocess.run([sys.executable, "-c", DISK_FULL_CHILD, str(tmp_path), str(TESTS)],
                           capture_output=True, text=True, timeout=60, cwd=ROOT)
     line = next((x for x in proc.stdout.splitlines() if x.startswith("RESULT ")), None)
@@ -166,16 +173,30 @@ def test_disk_full_keeps_the_rate_and_leaves_no_broken_line_or_chunk(tmp_path):
     assert s["achieved_hz"] == pytest.approx(20.0, rel=0.15)        # the loop kept its rate
     jl, mc = s["outputs"]["jsonl"], s["outputs"]["mcap"]
     assert jl["errors"] >= 1 and jl["lines_lost"] >= 1               # the failure was seen and counted
-    assert "File too large" in mc["failed"] or "Errno 27" in mc["failed"]
+    assert "File too large" in mc["last_failure"] or "Errno 27" in mc["last_failure"]
     recs = _parse_all(tmp_path / "frames.jsonl")                     # every line whole
     frames = [r["frame"] for r in recs]
     assert frames == sorted(frames)
     assert any(f > marks["freed"] + 20 for f in frames)              # writing went on after the disk freed
     assert len(recs) + jl["lines_lost"] == s["frames"]               # every frame accounted for
-    mcap = [r["frame"] for r in read_results(tmp_path / "results.mcap", partial=True)]  # to its last chunk
+    assert mc["failures"] >= 1 and mc["resumed"] >= 1 and mc["failed"] is None
+    assert mc["cut_files"][0] == str(tmp_path / "results.cut1.mcap")
+    cut = [r["frame"] for r in read_results(mc["cut_files"][0], partial=True)]  # to its last chunk
     before = [f for f in frames if f < marks["full"]]
-    assert before and mcap[:len(before)] == before                    # nothing before the failure lost
-    assert mcap == sorted(set(mcap)) and mcap[-1] < marks["freed"]   # and the recording stopped there
+    assert before and cut[:len(before)] == before                     # nothing before the failure lost
+    assert cut == sorted(set(cut)) and cut[-1] < marks["freed"]      # it stopped at the failure
+    after = [r["frame"] for r in read_results(tmp_path / "results.mcap")]   # finished, with index
+    assert after == sorted(set(after)) and after[0] > cut[-1]
+    assert any(f > marks["freed"] + 20 for f in after) and after[-1] == frames[-1]
+    raw = s["outputs"]["record"]                                      # the --record file too
+    assert raw["failures"] >= 1 and raw["resumed"] >= 1 and raw["failed"] is None
+
+    def replay(path):
+        with RecordingSource(str(path), SourceSettings()) as src:
+            return [f.index for f in iter(src.read, None)]
+    raw_cut, raw_after = replay(raw["cut_files"][0]), replay(tmp_path / "raw.mcap")
+    assert raw_cut == sorted(set(raw_cut)) and raw_cut[0] == 0 and raw_cut[-1] < marks["freed"]
+    assert raw_after and raw_after[0] > raw_cut[-1] and any(f > marks["freed"] + 20 for f in raw_after)
 
 
 # ---------------------------------------------------------------- SIGKILL at any moment

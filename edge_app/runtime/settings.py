@@ -80,6 +80,10 @@ class OutputSettings:
     mcap_chunk_kb: int = param(1024, "MCAP chunk size (a crash loses at most one chunk)", min=4)
     mcap_max_mb: float = param(0.0, "finish results.mcap and keep it as results.mcap.1 beyond this "
                                "size, then start a new one (0 = never; set it for `serve`)", min=0.0)
+    mcap_retry_s: float = param(10.0, "after a failed write (disk full) an MCAP recording (results.mcap, "
+                                "the --record file) ends at its last chunk; this often its file is kept "
+                                "as <stem>.cut<N>.mcap and a new one is tried", min=0.1,
+                                source="chosen here (a few lost seconds per try, no churn on a full disk)")
     zmq: bool = param(False, "publish results on a ZeroMQ PUB socket")
     zmq_endpoint: str = param("tcp://127.0.0.1:5560", "ZeroMQ PUB endpoint (bind)")
     zmq_topic: str = param("edge_app", "topic prefix: frames go out as '<topic>/frame', "

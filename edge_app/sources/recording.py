@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from edge_app.sources.base import FrameSource, SourceError, check_image, depth_to_metres
+from edge_app.sources.mcap_file import McapFile
 from edge_app.sources.settings import SourceSettings
 from edge_app.types import Frame, Intrinsics
 
@@ -26,58 +27,71 @@ DEPTH_UNIT_M = 0.001  # depth stored as uint16 millimetres
 
 
 class FrameRecorder:
-    """Writes frames to an MCAP file; ``flush()`` (the runtime calls it every
+    """Writes frames to an MCAP file (a ``McapFile``: cut back to its last chunk on a failed
+    write and started again every ``retry_s``); ``flush()`` (the runtime calls it every
     ``outputs.flush_every_s``) bounds what a crash can lose."""
 
-    def __init__(self, path: str | Path, jpeg_quality: int = 90, chunk_bytes: int = 1 << 20):
-        from mcap.writer import Writer
-
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")
-        self._writer = Writer(self._file, chunk_size=chunk_bytes)
-        self._writer.start(profile=PROFILE, library="edge_app")
-        self._ch = {
-            COLOR: self._writer.register_channel(COLOR, "jpeg", 0),
-            DEPTH: self._writer.register_channel(DEPTH, "png16", 0),
-            INFO: self._writer.register_channel(INFO, "json", 0),
-            POSE: self._writer.register_channel(POSE, "json", 0),
-        }
+    def __init__(self, path: str | Path, jpeg_quality: int = 90, chunk_bytes: int = 1 << 20,
+                 retry_s: float = 10.0):
         self.quality = int(jpeg_quality)
+        self.chunk_bytes = int(chunk_bytes)
         self.frames = 0
         self._closed = False
+        self._file = McapFile(path, self._start, retry_s)
+        self.path = self._file.path
+
+    def _start(self, fh):
+        from mcap.writer import Writer
+
+        self._writer = Writer(fh, chunk_size=self.chunk_bytes)
+        self._writer.start(profile=PROFILE, library="edge_app")
+        self._ch = {topic: self._writer.register_channel(topic, encoding, 0)
+                    for topic, encoding in ((COLOR, "jpeg"), (DEPTH, "png16"), (INFO, "json"), (POSE, "json"))}
+        return self._writer
+
+    @property
+    def failed(self) -> Optional[str]:
+        """Why writing is stopped (disk full) until the next retry; None while writing."""
+        return self._file.failed
 
     def write(self, frame: Frame) -> None:
-        ns = int(round(frame.t * 1e9))
         ok, jpg = cv2.imencode(".jpg", frame.bgr, [cv2.IMWRITE_JPEG_QUALITY, self.quality])
         if not ok:
             raise SourceError(f"{self.path}: frame {frame.index}: JPEG encoding failed")
-        seq = int(frame.index)
-        self._writer.add_message(self._ch[COLOR], log_time=ns, publish_time=ns, sequence=seq, data=jpg.tobytes())
+        png = None
         if frame.depth is not None:
             d = np.nan_to_num(frame.depth, nan=0.0, posinf=0.0, neginf=0.0) / DEPTH_UNIT_M
-            mm = np.clip(np.round(d), 0, 65535).astype(np.uint16)
-            ok, png = cv2.imencode(".png", mm)
-            self._writer.add_message(self._ch[DEPTH], log_time=ns, publish_time=ns, sequence=seq, data=png.tobytes())
+            ok, png = cv2.imencode(".png", np.clip(np.round(d), 0, 65535).astype(np.uint16))
+        self._file.write(lambda: self._add(frame, jpg, png))
+        self.frames += 1
+
+    def _add(self, frame: Frame, jpg, png) -> None:
+        ns, seq = int(round(frame.t * 1e9)), int(frame.index)
+
+        def add(topic, data):
+            self._writer.add_message(self._ch[topic], log_time=ns, publish_time=ns, sequence=seq, data=data)
+        add(COLOR, jpg.tobytes())
+        if png is not None:
+            add(DEPTH, png.tobytes())
         if frame.robot_pose is not None:
-            self._writer.add_message(self._ch[POSE], log_time=ns, publish_time=ns, sequence=seq,
-                                     data=json.dumps(frame.robot_pose).encode())
-        info = {"index": seq, "t": frame.t, "depth_scale": DEPTH_UNIT_M, "has_depth": frame.depth is not None,
+            add(POSE, json.dumps(frame.robot_pose).encode())
+        info = {"index": seq, "t": frame.t, "depth_scale": DEPTH_UNIT_M, "has_depth": png is not None,
                 "has_pose": frame.robot_pose is not None,
                 "intrinsics": None if frame.intrinsics is None else frame.intrinsics.to_dict()}
-        self._writer.add_message(self._ch[INFO], log_time=ns, publish_time=ns, sequence=seq,
-                                 data=json.dumps(info).encode())
-        self.frames += 1
+        add(INFO, json.dumps(info).encode())
 
     def flush(self) -> None:
         """Write the chunk in progress (a crash then loses nothing written before)."""
         if not self._closed:
-            self._writer.flush()
+            self._file.flush()
+
+    def stats(self) -> dict:
+        """The file's failures, retries and cut files (``McapFile.stats``)."""
+        return self._file.stats()
 
     def close(self) -> None:
         if not self._closed:
             self._closed = True
-            self._writer.finish()
             self._file.close()
 
     def __enter__(self):

@@ -39,7 +39,7 @@ def open_outputs(settings, out_dir: Optional[str], fps: float, save_video: bool 
                                           settings.mcap_thumbnails, settings.thumbnail_width,
                                           settings.thumbnail_jpeg_quality, settings.mcap_chunk_kb, q,
                                           metadata, settings.flush_every_s,
-                                          int(settings.mcap_max_mb * 1024 * 1024)))
+                                          int(settings.mcap_max_mb * 1024 * 1024), settings.mcap_retry_s))
             if save_video or settings.save_video:
                 from edge_app.runtime.outputs.video import VideoOutput
 
@@ -52,7 +52,7 @@ def open_outputs(settings, out_dir: Optional[str], fps: float, save_video: bool 
         if record_path:
             from edge_app.runtime.outputs.raw_recording import RawFrameRecording
 
-            opened.append(RawFrameRecording(record_path, q, settings.flush_every_s))
+            opened.append(RawFrameRecording(record_path, q, settings.flush_every_s, settings.mcap_retry_s))
     except Exception:
         close_outputs(opened, 2.0)
         raise

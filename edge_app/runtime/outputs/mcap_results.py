@@ -12,25 +12,25 @@ Log times are the frames' own times (``t``), so the recording replays on the sou
 ``close`` finishes the file (summary + index); a file cut short by a crash still reads
 with a streaming reader (``read_results(path, partial=True)``) up to its last complete
 chunk; the chunk in progress is written every ``flush_every_s``, so a crash loses at most
-that much. A failed write (disk full) cuts the file back to its last complete chunk and
-stops that recording (counted, the loop goes on); a file removed under the running output
-is started again at the next flush. Past ``max_bytes`` (0 = never) the file is finished
-(summary and index written) and renamed ``<name>.1``, replacing the previous one, and a new
-file starts: a long-running service keeps at most two files' worth on disk.
+that much. The file is a ``sources.mcap_file.McapFile``: a failed write (disk full) cuts it
+back to its last complete chunk (the frames until the retry are counted as errors, the loop
+goes on), and every ``retry_s`` it is kept as ``results.cut<N>.mcap`` and a new
+``results.mcap`` is tried; a file removed under the running output is started again at the
+next flush. Past ``max_bytes`` (0 = never) the file is finished (summary and index written)
+and renamed ``<name>.1``, replacing the previous one, and a new file starts: a long-running
+service keeps at most two files' worth on disk (and any cut ones).
 """
 from __future__ import annotations
 
 import base64
 import json
-import logging
-import os
 from pathlib import Path
 
 import cv2
 
 from edge_app.runtime.outputs.base import ThreadedOutput
+from edge_app.sources.mcap_file import McapFile
 
-log = logging.getLogger(__name__)
 
 FRAME_TOPIC = "/edge_app/frame"
 THUMB_TOPIC_JSON = "/edge_app/thumbnail"
@@ -118,9 +118,7 @@ class McapResults(ThreadedOutput):
     def __init__(self, path: str | Path, ros2: bool = False, thumbnails: bool = False,
                  thumbnail_width: int = 320, jpeg_quality: int = 70, chunk_kb: int = 1024,
                  queue_size: int = 64, metadata: dict | None = None, flush_every_s: float = 1.0,
-                 max_bytes: int = 0):
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+                 max_bytes: int = 0, retry_s: float = 10.0):
         self.ros2 = ros2
         self.thumbnails = thumbnails
         self.wants_image = thumbnails
@@ -129,28 +127,30 @@ class McapResults(ThreadedOutput):
         self.chunk = int(chunk_kb) * 1024
         self.metadata = metadata
         self.max_bytes = int(max_bytes)
-        self.reopened = 0
-        self.rotations = 0
-        self.failed: str | None = None   # a write failed (disk full): the file ends at its last flush
-        self._open()
+        self._file = McapFile(path, self._start, retry_s)
+        self.path = self._file.path
         super().__init__(queue_size, flush_every_s)
 
-    def _open(self) -> None:
+    @property
+    def failed(self) -> str | None:
+        """Why the recording is stopped (disk full) until its next retry; None while writing."""
+        return self._file.failed
+
+    def _start(self, fh):
+        """A new file on ``fh``: schemas and channels; returns the underlying mcap Writer."""
         from mcap.writer import CompressionType
 
-        self._fh = open(self.path, "wb")
-        self._ino = os.fstat(self._fh.fileno()).st_ino
-        chunk = self.chunk
+        self._seq = 0
         if self.ros2:
             from mcap_ros2.writer import Writer as Ros2Writer
 
-            self._w = Ros2Writer(self._fh, chunk_size=chunk, compression=CompressionType.ZSTD)
-            self._mcap = self._w._writer   # the underlying mcap Writer (for flush)
+            self._w = Ros2Writer(fh, chunk_size=self.chunk, compression=CompressionType.ZSTD)
             self._schemas = {name: self._w.register_msgdef(name, text) for name, text in ROS2_MSGDEFS.items()}
+            mcap = self._w._writer   # the underlying mcap Writer (flush, finish)
         else:
             from mcap.writer import Writer
 
-            self._w = self._mcap = Writer(self._fh, chunk_size=chunk, compression=CompressionType.ZSTD)
+            self._w = mcap = Writer(fh, chunk_size=self.chunk, compression=CompressionType.ZSTD)
             self._w.start(profile="", library="edge_app")
             frame_schema = self._w.register_schema("edge_app.FrameResult", "jsonschema",
                                                    json.dumps(FRAME_JSON_SCHEMA).encode())
@@ -162,68 +162,16 @@ class McapResults(ThreadedOutput):
                 self._thumb_channel = self._w.register_channel(THUMB_TOPIC_JSON, "json", thumb_schema)
         if self.metadata:
             self._w.add_metadata("edge_app", {str(k): str(v) for k, v in self.metadata.items()})
-        self._seq = 0
-        self._mcap.flush()
-        self._good = self._fh.tell()   # end of the last complete chunk on disk
+        return mcap
 
     def _flush(self) -> None:
         """End the chunk in progress and write it: a crash loses at most one flush period."""
-        if self.failed:
-            return
-        if self._removed():
-            log.warning("%s: removed while writing; starting it again", self.path)
-            self._abandon()
-            self._open()
-            self.reopened += 1
-            return
-        try:
-            self._mcap.flush()
-            self._good = self._fh.tell()
-        except OSError as e:
-            self._fail(e)
-            raise
-
-    def _removed(self) -> bool:
-        try:
-            return os.stat(self.path).st_ino != self._ino
-        except FileNotFoundError:
-            return True
-
-    def _fail(self, e: BaseException) -> None:
-        """Cut the file back to its last complete chunk and stop writing it."""
-        self.failed = f"{type(e).__name__}: {e}"
-        log.error("%s: write failed (%s); the recording ends at its last flush", self.path, e)
-        try:
-            os.ftruncate(self._fh.fileno(), self._good)
-        except OSError:
-            pass
-        self._abandon()
-
-    def _abandon(self) -> None:
-        raw = self._fh.detach()  # drop Python's buffer: it may hold a partial chunk
-        try:
-            raw.close()
-        except OSError:
-            pass
+        self._file.flush()
 
     def _write(self, record: dict, image) -> None:
-        if self.failed:
-            raise OSError(f"{self.path}: not writing after an earlier failure ({self.failed})")
-        try:
-            self._write_messages(record, image)
-            if self.max_bytes and self._fh.tell() >= self.max_bytes:
-                self._rotate()
-        except OSError as e:
-            self._fail(e)
-            raise
-
-    def _rotate(self) -> None:
-        """Finish this file, keep it as ``<name>.1`` and start a new one."""
-        self._w.finish()
-        self._fh.close()
-        os.replace(self.path, self.path.with_name(self.path.name + ".1"))
-        self._open()
-        self.rotations += 1
+        self._file.write(lambda: self._write_messages(record, image))
+        if self.max_bytes and self._file.tell() >= self.max_bytes:
+            self._file.rotate()
 
     def _write_messages(self, record: dict, image) -> None:
         ns, sec, nsec = _stamp(record.get("t", 0.0))
@@ -263,17 +211,10 @@ class McapResults(ThreadedOutput):
                                   log_time=ns, publish_time=ns, sequence=self._seq)
 
     def _close(self) -> None:
-        if self.failed:
-            return
-        try:
-            self._w.finish()
-        except OSError as e:
-            self._fail(e)
-            raise
-        self._fh.close()
+        self._file.close()
 
     def stats(self) -> dict:
-        return dict(super().stats(), reopened=self.reopened, rotations=self.rotations, failed=self.failed)
+        return dict(super().stats(), **self._file.stats())
 
 
 def read_results(path: str | Path, partial: bool = False) -> list:

@@ -12,11 +12,11 @@ class RawFrameRecording(ThreadedOutput):
     wants_image = True
     wants_frame = True  # the pipeline passes the whole Frame, not just its BGR image
 
-    def __init__(self, path: str, queue_size: int = 64, flush_every_s: float = 1.0):
+    def __init__(self, path: str, queue_size: int = 64, flush_every_s: float = 1.0, retry_s: float = 10.0):
         from edge_app.sources.recording import FrameRecorder
 
         self.path = path
-        self._rec = FrameRecorder(path)
+        self._rec = FrameRecorder(path, retry_s=retry_s)
         super().__init__(queue_size, flush_every_s)
 
     def _flush(self) -> None:
@@ -28,3 +28,6 @@ class RawFrameRecording(ThreadedOutput):
 
     def _close(self) -> None:
         self._rec.close()
+
+    def stats(self) -> dict:
+        return dict(super().stats(), **self._rec.stats())

@@ -1,0 +1,158 @@
+"""An MCAP file that survives a crash, a full disk and its own deletion.
+
+Shared by the raw-frame recording (``sources.recording.FrameRecorder``) and the results
+recording (``runtime.outputs.mcap_results``). ``flush()`` ends the chunk in progress and
+writes it, so a crash loses at most what came after the last flush. A failed write (disk
+full, I/O error) cuts the file back to its last complete chunk, so it stays readable with
+a streaming reader up to there, and writing stops; every ``retry_s`` a later ``flush()``
+keeps that file as ``<stem>.cut<N><suffix>`` (N = 1, 2, ...: never overwritten; one that
+holds no message is removed) and starts the recording again under its own name. A file removed under the writer is started again
+at the next flush. ``rotate()`` finishes the file (summary and index) as ``<name>.1``.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import time
+from pathlib import Path
+from typing import Callable, Optional
+
+log = logging.getLogger(__name__)
+
+
+class McapFile:
+    """``start(fh)`` begins a new file on the open handle and returns its started
+    ``mcap.writer.Writer`` (schemas and channels registered); it is called again for each
+    new file (after a removal, a rotation or a failure)."""
+
+    def __init__(self, path: str | Path, start: Callable, retry_s: float = 10.0):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._start = start
+        self.retry_s = float(retry_s)
+        self.failed: Optional[str] = None   # why writing stopped; None while writing
+        self.last_failure: Optional[str] = None
+        self.failures = self.resumed = self.reopened = self.rotations = 0
+        self.cut_files: list[str] = []      # files cut short by a failure, oldest first
+        self._failed_at = 0.0
+        self._fh = None
+        self._open()
+
+    def _open(self) -> None:
+        self._fh = open(self.path, "wb")
+        self._good = self._header_end = 0    # end of the last complete chunk / of the header
+        self._ino = os.fstat(self._fh.fileno()).st_ino
+        try:
+            self.writer = self._start(self._fh)
+            self.writer.flush()
+            self._good = self._header_end = self._fh.tell()
+        except OSError as e:
+            self._fail(e)
+            raise
+
+    def write(self, add: Callable[[], None]) -> None:
+        """Run ``add()`` (which adds messages to the writer); a failure cuts the file."""
+        if self.failed:
+            raise OSError(f"{self.path}: not writing until the next retry ({self.failed})")
+        try:
+            add()
+        except OSError as e:
+            self._fail(e)
+            raise
+
+    def tell(self) -> int:
+        return self._fh.tell()
+
+    def flush(self) -> None:
+        """End the chunk in progress and write it; retry after a failure when due."""
+        if self.failed:
+            if time.monotonic() - self._failed_at >= self.retry_s:
+                self._resume()
+            return
+        if self._removed():
+            log.warning("%s: removed while writing; starting it again", self.path)
+            self._abandon()
+            self._open()
+            self.reopened += 1
+            return
+        try:
+            self.writer.flush()
+            self._good = self._fh.tell()
+        except OSError as e:
+            self._fail(e)
+            raise
+
+    def rotate(self) -> None:
+        """Finish this file, keep it as ``<name>.1`` (replacing the previous one), start anew."""
+        self.writer.finish()
+        self._fh.close()
+        os.replace(self.path, self.path.with_name(self.path.name + ".1"))
+        self._open()
+        self.rotations += 1
+
+    def close(self) -> None:
+        """Finish the file (summary and index); a failed one stays cut at its last chunk."""
+        if self.failed:
+            return
+        try:
+            self.writer.finish()
+        except OSError as e:
+            self._fail(e)
+            raise
+        self._fh.close()
+
+    def stats(self) -> dict:
+        return {"failed": self.failed, "last_failure": self.last_failure, "failures": self.failures,
+                "resumed": self.resumed, "reopened": self.reopened, "rotations": self.rotations,
+                "cut_files": list(self.cut_files)}
+
+    def _resume(self) -> None:
+        try:
+            if self._good > self._header_end:     # it holds messages: keep it
+                cut = self._cut_name()
+                os.replace(self.path, cut)
+                self.cut_files.append(str(cut))
+            else:                                 # a header at most (a retry that failed)
+                os.remove(self.path)
+        except FileNotFoundError:
+            pass
+        self.failed = None
+        try:
+            self._open()
+        except OSError:
+            return          # still full: _open recorded the failure, the next retry is due later
+        self.resumed += 1
+        log.warning("%s: writing again (the part before the failure is %s)", self.path,
+                    self.cut_files[-1] if self.cut_files else "empty")
+
+    def _cut_name(self) -> Path:
+        n = 1
+        while (p := self.path.with_name(f"{self.path.stem}.cut{n}{self.path.suffix}")).exists():
+            n += 1
+        return p
+
+    def _removed(self) -> bool:
+        try:
+            return os.stat(self.path).st_ino != self._ino
+        except FileNotFoundError:
+            return True
+
+    def _fail(self, e: BaseException) -> None:
+        """Cut the file back to its last complete chunk and stop writing until a retry."""
+        self.failed = self.last_failure = f"{type(e).__name__}: {e}"
+        self.failures += 1
+        self._failed_at = time.monotonic()
+        log.error("%s: write failed (%s); the file ends at its last flush, retrying in %.0f s",
+                  self.path, e, self.retry_s)
+        try:
+            os.ftruncate(self._fh.fileno(), self._good)
+        except OSError:
+            pass
+        self._abandon()
+
+    def _abandon(self) -> None:
+        raw = self._fh.detach()  # drop Python's buffer: it may hold a partial chunk
+        try:
+            raw.close()
+        except OSError:
+            pass
