@@ -154,7 +154,7 @@ method, units or a reference implementation; no value was searched:
   moves with the robot, and the real ETH annotations stand still and then step 0.6 m in
   0.2 s, so a world-frame track of the target was gated off it (target success 0.83-0.88).
 
-## Follow-up 4: a following camera that moves like a robot (this table)
+## Follow-up 4: a following camera that moves like a robot
 
 - eval.scenes (defect): the following camera was put 1.4 m behind the target's walking
   direction every frame. The eth target (id 51) stands for 10 s and then shuffles 0.2-0.4 m
@@ -200,6 +200,36 @@ method, units or a reference implementation; no value was searched:
   scenes, zara01 still 0.672 (20 detector misses of the far target below about 80 px, as
   before); group F1 eth following 0.800 vs 0.783 exact, zara01 still 0.711 vs 0.885 (the
   far people are missed), the others within 0.10.
+
+## Follow-up 5: depth_sort confirms new tracks in seconds (this table)
+
+- tracking.depth_sort: SORT's `min_hits` = 3 frames becomes `min_hits_s` = 0.12 s (SORT's 3
+  frames at TUD's 25 fps), counted in the fewest whole frames of the current period that
+  last that long: 3 at 25 fps, 1 at 5 Hz, so a new person is reported from its second
+  detection instead of its fourth (0.6 s later at 5 Hz). Chosen on TUD, not on these
+  scenes: bench/tracking.py now also runs TUD taken at 5 Hz (every 5th frame, all 5 phases),
+  where depth_sort scores HOTA 0.521 / IDF1 0.740 / MOTA 0.632 with 1 frame against 0.497 /
+  0.722 / 0.583 with 3 (FP 54 vs 35, FN 431 vs 566); at 25 fps the rule gives 3 frames and
+  the TUD table is unchanged. (Both values were also run on these scenes first, min_hits 1
+  and 2; the table here is the rerun with the committed rule.)
+- depth_sort before -> after, 960: MOTA, IDF1 and HOTA rise on all six scenes (eth still
+  IDF1 0.926 -> 0.945, eth following 0.838 -> 0.866, hotel still 0.657 -> 0.737, hotel
+  following 0.799 -> 0.836, zara01 still 0.897 -> 0.915, zara01 following 0.922 -> 0.930);
+  at 640 too (IDF1 +0.03 to +0.09). Target success unchanged (960: 1.000 on all six; 640:
+  zara01 still 0.672, the others 1.000). The other trackers' rows are identical to the
+  previous run.
+- Group F1 (960): eth following 0.632 -> 0.762 vs 0.783 exact (the pair's group is output
+  from frame 12, 15 before, 13 on exact boxes; within 0.10 now); hotel still 0.300 -> 0.000 vs
+  0.235 exact (beyond). hotel still is REGROUP's crowd mode: with the standing people now
+  reported from their second frame, the largest D_w-connected cluster reaches eta = 4 in
+  26 frames (14 before), among them every frame of the true pair 174 + 175 (8-13, 16-17);
+  crowded, each person keeps the group it held most often over the last 10 frames, which it
+  has not held yet, so no group is reported. The exact boxes (everyone visible) meet the same
+  rule: they find the pair in 2 of its 14 group-frames. The per-frame grouping on the
+  reported tracks does contain it (174 + 175 or 174 + 175 + 179 in frames 8-11 and 16-17).
+- Pooled over all scenes (159 true group-frames), depth_sort group F1 0.793 vs 0.777 on exact
+  boxes at 960 and 0.724 vs 0.777 at 640; per scene within 0.10 on 4 of 5 at 960 and 3 of 5
+  at 640 (hotel still; zara01 still: the far people are missed at 640).
 """
 
 
@@ -310,6 +340,13 @@ def _f(v, fmt="{:.3f}") -> str:
     return "-" if v is None else fmt.format(v)
 
 
+def pooled_f1(rows: list, key: str) -> float:
+    """Group F1 (T = 2/3) from matches and group counts summed over runs: 2 m / (detected + true)."""
+    m = sum(r[f"groups_matched_23{key}"] for r in rows)
+    n = sum(r[f"groups_detected{key}"] + r[f"groups_true{key}"] for r in rows)
+    return 2 * m / n if n else 0.0
+
+
 def markdown(rows: list, scenes: list, meta: dict) -> str:
     lines = ["# Benchmark scenes: whole pipeline on composited ETH/UCY scenes", "",
              f"Command: `{meta['command']}`  ", f"Host: {meta['host']}; wall time {meta['wall_s']:.0f} s.", "",
@@ -337,7 +374,17 @@ def markdown(rows: list, scenes: list, meta: dict) -> str:
             f"gap {gap:.3f} ({'within' if gap <= GROUP_GAP_GOAL else 'beyond'} {GROUP_GAP_GOAL})"
         lines.append(f"- {r['scene']} {r['camera']}: target {_f(r['target_success_rate'])} "
                      f"({'meets' if ok_t else 'misses'} >= {TARGET_GOAL}); group F1 {_f(r['group_f1_23'])} vs "
-                     f"{_f(r['group_f1_23_exact'])} exact, {verdict}")
+                     f"{_f(r['group_f1_23_exact'])} exact ({r['groups_true']} true group-frames), {verdict}")
+    lines += ["", "Pooled over the scenes (matches, detected and true groups summed over all their frames). "
+              "A scene with 11-14 true group-frames moves its F1 by 0.05-0.1 with one frame; pooled, "
+              "the comparison rests on all of them:", ""]
+    for tracker in dict.fromkeys(r["tracker"] for r in rows):
+        mine = [r for r in rows if r["tracker"] == tracker]
+        f1, f1_exact = pooled_f1(mine, ""), pooled_f1(mine, "_exact")
+        gap = f1_exact - f1
+        lines.append(f"- {tracker}: group F1 {f1:.3f} vs {f1_exact:.3f} exact over "
+                     f"{sum(r['groups_true'] for r in mine)} true group-frames, gap {gap:.3f} "
+                     f"({'within' if gap <= GROUP_GAP_GOAL else 'beyond'} {GROUP_GAP_GOAL})")
     diag = [s for s in scenes if s.get("target_failures") is not None]
     if diag:
         lines += ["", "## Where the depth_sort run loses the target", "",
@@ -381,6 +428,9 @@ def main(argv=None) -> int:
                 fig = sc.eval_scene(str(d), cfg, tracker=tracker, out_dir=str(d / f"run-{tracker}"),
                                    runner=run_pipeline)
                 fig["wall_s"] = round(time.time() - t0, 1)
+                for key, g in (("", fig["groups"]), ("_exact", fig["groups_exact_boxes"])):
+                    fig |= {f"groups_detected{key}": g["detected_groups"], f"groups_true{key}": g["true_groups"],
+                            f"groups_matched_23{key}": g["matched_23"]}
                 rows.append(fig)
                 print(sc.format_scene_table(fig).splitlines()[-1], f"({fig['wall_s']} s)", flush=True)
             png = f"{name}-{camera}.png"

@@ -18,11 +18,18 @@ its defaults, re-ID off; BoT-SORT's camera-motion compensation is off too (no im
 these detections come without frames, and the camera is static). boxmot ids start at 0:
 we add 1. Our trackers get each frame's time (25 fps): ``depth_sort`` and ``bytetrack``
 count their ``max_age_s`` / ``max_lost_s`` in seconds of that clock; boxmot's ByteTrack
-and BoT-SORT are told ``frame_rate=25`` (they scale their track buffer by it). Writes ``bench/results/tracking.json`` and ``bench/results/tracking.md``.
+and BoT-SORT are told ``frame_rate=25`` (they scale their track buffer by it).
+
+A second, accuracy-only pass runs at the robot's rate: each sequence subsampled to 5 Hz
+(every 5th frame), once per phase (offsets 0-4), so 10 short sequences; frames carry
+t = k / 5 s and boxmot's ByteTrack/BoT-SORT are told ``frame_rate=5``. Limits counted in
+frames (SORT's ``min_hits`` and ``max_age``, DeepSORT's ``n_init``) last 5x longer there.
+Writes ``bench/results/tracking.json`` and ``bench/results/tracking.md``.
 """
 from __future__ import annotations
 
 import argparse
+import functools
 import gc
 import json
 import os
@@ -45,6 +52,7 @@ from edge_app.types import Frame  # noqa: E402
 DATA = ROOT.parent / "shared" / "data" / "mot15"
 SEQUENCES = ["TUD-Campus", "TUD-Stadtmitte"]
 FRAME_RATE = 25.0                   # both TUD sequences (data README); frames carry t = k / 25 s
+ROBOT_RATE = 5.0                    # the main loop's rate: the second pass subsamples to it
 OURS = ["sort", "bytetrack", "depth_sort", "appearance"]
 # Published / measured-here reference points quoted by the issue.
 SORT_REFERENCE_MS = (0.7, 1.0)      # SORT's reference code, per frame, this machine
@@ -55,12 +63,13 @@ IMAGE_SHAPE = (480, 640, 3)         # TUD frames are 640x480; boxmot wants an im
 
 
 class OurTracker:
-    def __init__(self, name):
+    def __init__(self, name, frame_rate):
         self.name = name
+        self.frame_rate = frame_rate
         self.tracker = make_tracker(TrackingSettings(tracker=name))
 
     def step(self, det, image):
-        frame = Frame(index=det.frame_index, t=det.frame_index / FRAME_RATE, bgr=None)  # no images
+        frame = Frame(index=det.frame_index, t=det.frame_index / self.frame_rate, bgr=None)  # no images
         out = self.tracker.update(det, frame)
         return [(t.id, t.box, t.score) for t in out]
 
@@ -76,34 +85,72 @@ class BoxmotTracker:
         return [(int(r[4]) + 1, r[:4], float(r[5])) for r in np.asarray(out).reshape(-1, 8)]
 
 
-def boxmot_factories():
+@functools.cache
+def _boxmot():
+    """The boxmot module, or None (with a note, once)."""
     try:
         import boxmot
-        from boxmot import BotSort, ByteTrack, OcSort
     except ImportError as e:
         print(f"note: boxmot is not importable here ({e}); run under .venv-bench for its columns "
               "(setup commands at the top of this file)")
-        return {}, None
+        return None
     import logging
     from boxmot.utils import logger  # it logs every tracker's configuration at INFO
     logger.setLevel(logging.WARNING)
+    return boxmot
+
+
+def boxmot_factories(frame_rate: float):
+    boxmot = _boxmot()
+    if boxmot is None:
+        return {}, None
+    from boxmot import BotSort, ByteTrack, OcSort
     return {
         # frame_rate: both scale their track buffer by frame_rate / 30, as ours by the clock
-        "boxmot-bytetrack": (ByteTrack, {"frame_rate": int(FRAME_RATE)}),
+        "boxmot-bytetrack": (ByteTrack, {"frame_rate": int(frame_rate)}),
         "boxmot-ocsort": (OcSort, {}),
-        "boxmot-botsort": (BotSort, {"use_embeddings": False, "use_cmc": False, "frame_rate": int(FRAME_RATE)}),
+        "boxmot-botsort": (BotSort, {"use_embeddings": False, "use_cmc": False, "frame_rate": int(frame_rate)}),
     }, boxmot.__version__
 
 
-def run_all(factories: dict, repeats: int):
+def subsampled(table: MotTable, step: int, phase: int) -> MotTable:
+    """Rows of frames ``phase + 1, phase + 1 + step, ...``, renumbered 1, 2, ..."""
+    keep = (table.frames - 1) % step == phase
+    return MotTable((table.frames[keep] - 1 - phase) // step + 1, table.ids[keep], table.tlwh[keep],
+                    table.scores[keep])
+
+
+def load_sequences(step: int = 1) -> list[tuple[str, MotTable, MotTable]]:
+    """``(name, detections, ground truth)``: the TUD sequences, or each phase of them taken
+    every ``step``-th frame."""
+    out = []
+    for seq in SEQUENCES:
+        det = read_mot(str(DATA / seq / "det" / "det.txt"))
+        gt = read_mot(str(DATA / seq / "gt" / "gt.txt"))
+        if step == 1:
+            out.append((seq, det, gt))
+        else:
+            out += [(f"{seq}@{phase}", subsampled(det, step, phase), subsampled(gt, step, phase))
+                    for phase in range(step)]
+    return out
+
+
+def tracker_factories(frame_rate: float):
+    """``({name: make_tracker}, boxmot version or None)`` for trackers fed frames at ``frame_rate``."""
+    made = {name: (lambda n=name: OurTracker(n, frame_rate)) for name in OURS}
+    theirs, version = boxmot_factories(frame_rate)
+    for name, (cls, kw) in theirs.items():
+        made[name] = lambda n=name, c=cls, k=kw: BoxmotTracker(n, c, k)
+    return made, version
+
+
+def run_all(factories: dict, repeats: int, sequences):
     """Advance every tracker over every sequence; returns results and per-frame times (ms)."""
     image = np.zeros(IMAGE_SHAPE, np.uint8)
     results = {name: {} for name in factories}
     times = {name: [] for name in factories}
     n_dets = []
-    for seq in SEQUENCES:
-        det_table = read_mot(str(DATA / seq / "det" / "det.txt"))
-        gt = read_mot(str(DATA / seq / "gt" / "gt.txt"))
+    for seq, det_table, gt in sequences:
         n_frames = max(det_table.last_frame, gt.last_frame)
         frames = detections_per_frame(det_table, n_frames)
         for rep in range(repeats):
@@ -139,7 +186,7 @@ def _table(rows) -> MotTable:
 def summarise(results, times):
     table = {}
     for name, seqs in results.items():
-        fig = score_sequences([seqs[s] for s in SEQUENCES])
+        fig = score_sequences(list(seqs.values()))
         t = np.asarray(times[name])
         keys = ("MOTA", "IDF1", "HOTA", "IDs", "FP", "FN")
         table[name] = {
@@ -186,7 +233,7 @@ def goals(table):
     return out
 
 
-def markdown(table, meta, g) -> str:
+def markdown(table, robot_rate, meta, g) -> str:
     lines = ["# Person tracking on TUD-Campus + TUD-Stadtmitte (shipped detections)", "",
              f"{meta['when']} · {meta['machine']} · Python {meta['python']} · boxmot {meta['boxmot']} · "
              f"{meta['mean_dets_per_frame']:.1f} detections/frame · update() timed over "
@@ -197,6 +244,12 @@ def markdown(table, meta, g) -> str:
             f = v["OVERALL"] if seq == "OVERALL" else v["per_sequence"][seq]
             lines.append(f"| {name} | {seq} | {f['MOTA']:.3f} | {f['IDF1']:.3f} | {f['HOTA']:.3f} | "
                          f"{f['IDs']} | {f['FP']} | {f['FN']} |")
+    lines += ["", f"At {ROBOT_RATE:g} Hz (each sequence every {int(FRAME_RATE / ROBOT_RATE)}th frame, all phases: "
+              f"{meta['robot_rate_sequences']} sequences), OVERALL:", "",
+              "| tracker | MOTA | IDF1 | HOTA | IDs | FP | FN |", "|---|---|---|---|---|---|---|"]
+    for name, f in robot_rate.items():
+        lines.append(f"| {name} | {f['MOTA']:.3f} | {f['IDF1']:.3f} | {f['HOTA']:.3f} | {f['IDs']} | "
+                     f"{f['FP']} | {f['FN']} |")
     lines += ["", "| tracker | update() mean ms | p50 | p95 |", "|---|---|---|---|"]
     for name, v in table.items():
         u = v["update_ms"]
@@ -210,20 +263,23 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3, help="timing passes over both sequences")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results"))
     args = ap.parse_args(argv)
-    factories = {name: (lambda n=name: OurTracker(n)) for name in OURS}
-    theirs, version = boxmot_factories()
-    for name, (cls, kw) in theirs.items():
-        factories[name] = lambda n=name, c=cls, k=kw: BoxmotTracker(n, c, k)
-    results, times, n_dets = run_all(factories, args.repeats)
+    results, times, n_dets = run_all(tracker_factories(FRAME_RATE)[0], args.repeats, load_sequences())
     table = summarise(results, times)
     g = goals(table)
+    robot_sequences = load_sequences(int(FRAME_RATE / ROBOT_RATE))
+    slow, version = tracker_factories(ROBOT_RATE)
+    slow_results, _, _ = run_all(slow, 1, robot_sequences)
+    keys = ("MOTA", "IDF1", "HOTA", "IDs", "FP", "FN")
+    robot_rate = {name: {k: score_sequences(list(seqs.values()))["OVERALL"][k] for k in keys}
+                  for name, seqs in slow_results.items()}
     meta = {"when": time.strftime("%Y-%m-%d %H:%M"), "machine": f"{platform.machine()} {os.cpu_count()} CPUs",
             "python": platform.python_version(), "boxmot": version or "not installed",
-            "mean_dets_per_frame": float(np.mean(n_dets)), "repeats": args.repeats}
+            "mean_dets_per_frame": float(np.mean(n_dets)), "repeats": args.repeats,
+            "robot_rate_hz": ROBOT_RATE, "robot_rate_sequences": len(robot_sequences)}
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "tracking.json"), "w") as fh:
-        json.dump({"meta": meta, "trackers": table, "goals": g}, fh, indent=2)
-    md = markdown(table, meta, g)
+        json.dump({"meta": meta, "trackers": table, "robot_rate": robot_rate, "goals": g}, fh, indent=2)
+    md = markdown(table, robot_rate, meta, g)
     with open(os.path.join(args.out, "tracking.md"), "w") as fh:
         fh.write(md)
     print(md)

@@ -10,6 +10,7 @@ from edge_app.config import config_from_dict
 from edge_app.tracking import (TRACKERS, InvalidDetectionsError, Tracker, make_tracker,
                                sanitize_detections)
 from edge_app.tracking.settings import TrackingSettings
+from edge_app.tracking.frame_clock import frames_lasting
 from edge_app.types import Detections, Frame
 
 NAMES = ["sort", "bytetrack", "depth_sort", "appearance"]
@@ -166,7 +167,8 @@ def test_meet_and_turn_back_needs_the_right_cue(name, cue):
 def test_depth_sort_without_depth_is_plain_sort():
     rng = np.random.default_rng(5)
     sort = make_tracker(settings_for("sort"))
-    dsort = make_tracker(settings_for("depth_sort"))
+    # SORT's min_hits = 3 frames; depth_sort counts seconds (0.6 s = 3 frames at its 5 Hz default)
+    dsort = make_tracker(settings_for("depth_sort", min_hits_s=0.6))
     for f in range(40):
         n = int(rng.integers(0, 4))
         b = [box(*c) for c in rng.uniform([100, 200], [500, 300], size=(n, 2))] + [box(100 + 5 * f, 240)]
@@ -244,13 +246,33 @@ def _occluded_walker(tr, frame_t=None, gap=range(10, 13), n=20):
 
 @pytest.mark.parametrize("keep", [True, False])
 def test_depth_sort_reports_a_confirmed_track_at_once_after_coasting(keep):
-    seen = _occluded_walker(make_tracker(settings_for("depth_sort", keep_confirmed=keep)))
+    # min_hits_s 0.6 s = 3 frames at 5 Hz (SORT's count), so that SORT's rule shows
+    seen = _occluded_walker(make_tracker(settings_for("depth_sort", keep_confirmed=keep, min_hits_s=0.6)))
     assert seen[9] == [1] and seen[10:13] == [[], [], []]
     if keep:  # DeepSORT's states: still confirmed, reported when matched again
         assert seen[13:] == [[1]] * 7
-    else:     # SORT's rule: hidden until min_hits new consecutive hits (the re-match is the first)
-        k = TrackingSettings().depth_sort.min_hits - 1
-        assert seen[13:13 + k] == [[]] * k and seen[13 + k:] == [[1]] * (7 - k)
+    else:     # SORT's rule: hidden until 3 new consecutive hits (the re-match is the first)
+        assert seen[13:15] == [[], []] and seen[15:] == [[1]] * 5
+
+
+@pytest.mark.parametrize("hz, first_reported", [(5.0, 11), (25.0, 13), (30.0, 14)])
+def test_depth_sort_confirms_a_new_track_in_seconds(hz, first_reported):
+    """min_hits_s 0.12 s: SORT's 3 hits after the first detection at 25 fps (4 at 30 fps), 1 at
+    5 Hz: a person stepping into view at frame 10 is reported from its second detection."""
+    tr = make_tracker(settings_for("depth_sort", min_hits_s=0.12))
+    reported = []
+    for f in range(20):
+        b = [box(100, 240)] + ([box(400 + 2 * f, 240)] if f >= 10 else [])
+        xyz = [[-1.0, 0.0, 3.0]] + ([[1.0, 0.0, 3.0]] if f >= 10 else [])
+        out = tr.update(dets(f, b, xyz=xyz), Frame(index=f, t=f / hz, bgr=None))
+        if any(t.det_index == 1 for t in out):
+            reported.append(f)
+    assert reported == list(range(first_reported, 20))
+
+
+def test_frames_lasting_counts_whole_frames_up():
+    assert [frames_lasting(0.12, p) for p in (0.2, 0.1, 0.04, 1 / 30)] == [1, 2, 3, 4]
+    assert frames_lasting(0.0, 0.2) == 0 and frames_lasting(0.4, 0.2) == 2
 
 
 @pytest.mark.parametrize("name_, key", [("depth_sort", "max_age_s"), ("bytetrack", "max_lost_s")])
@@ -433,7 +455,7 @@ def signature(s: TrackingSettings):
 # A value that must change behaviour on the rich scene, per key (defaults are the papers').
 PERTURB = {
     "sort": {"max_age": 4, "min_hits": 1, "iou_threshold": 0.9},
-    "depth_sort": {"max_age_s": 0.4, "min_hits": 1, "keep_confirmed": False, "iou_threshold": 0.9,
+    "depth_sort": {"max_age_s": 0.4, "min_hits_s": 0.6, "keep_confirmed": False, "iou_threshold": 0.9,
                    "gate_probability": 0.6,
                    "position_std_m": 0.02, "position_init_std_m": 3.0, "velocity_init_std_mps": 0.05,
                    "process_accel_mps2": 12.5, "frame_period_s": 0.04},

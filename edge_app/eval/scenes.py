@@ -51,7 +51,7 @@ GT_PERSONS, GT_GROUPS, GT_TARGET = "gt/persons.txt", "gt/groups.json", "gt/targe
 MIN_HEADING_M = 0.2        # a displacement shorter than this gives no walking direction
 HEADING_WINDOW_S = 1.0     # walking direction = displacement over this long
 SELECTION_FRAMES = 6       # the target must be nearest the image centre in this many first frames
-                           # (trackers confirm a track after min_hits = 3 frames; the pipeline then selects)
+                           # (SORT confirms a track after min_hits = 3 frames; the pipeline then selects)
 MAX_TARGET_TRIES = 40      # target candidates tried before giving up
 IOU_MATCH = 0.5            # a track matches a true person at this IoU (MOT Challenge)
 SEEN_ENOUGH = 0.8          # a candidate target seen this share of the window is taken at once

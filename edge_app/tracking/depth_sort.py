@@ -14,9 +14,10 @@ a comparable position charged the gate, so that with no depth at all it is SORT'
 The (x, z) motion noise is physical: white-noise acceleration (m/s^2) and an initial
 velocity spread (m/s), turned into per-frame noise with the current frame period; when
 that period changes (a dropped frame) the per-frame velocities are rescaled to it.
-Reporting follows SORT: a track is reported when matched and confirmed (``min_hits``
-consecutive hits after its first frame), and during the first ``min_hits`` frames of a run
-every matched track is. With ``keep_confirmed`` a confirmed track stays confirmed through a
+Reporting follows SORT with its ``min_hits`` in seconds: a track is reported when matched
+and confirmed (consecutive hits after its first frame lasting ``min_hits_s``, in whole
+frames of the current period: 1 at 5 Hz, SORT's 3 at 25 fps), and during that many first
+frames of a run every matched track is. With ``keep_confirmed`` a confirmed track stays confirmed through a
 coast (DeepSORT's track states), so a person found again after an occlusion is reported at
 once. A track is deleted after ``max_age_s`` seconds unmatched, counted in whole frames of
 the current frame period (time stamps of the frames, else ``frame_period_s``).
@@ -29,7 +30,7 @@ import numpy as np
 
 from edge_app.tracking.assignment import assign_then_gate, chi2_gate, iou_matrix
 from edge_app.tracking.boxes import uvsr_to_xyxy, xyxy_to_uvsr
-from edge_app.tracking.frame_clock import FrameClock, frames_in
+from edge_app.tracking.frame_clock import FrameClock, frames_in, frames_lasting
 from edge_app.tracking.kalman import KalmanFilter, constant_velocity_model
 from edge_app.tracking.settings import DepthSortSettings
 from edge_app.tracking.sort import SORT_INITIAL_VAR, SORT_MEASUREMENT_VAR, SORT_PROCESS_VAR
@@ -136,10 +137,11 @@ class DepthSortTracker:
         self._birth(detections, boxes, xz, has_pos, new_rows, P0)
 
         out = []
-        early = self._frame_count <= s.min_hits
+        min_hits = frames_lasting(s.min_hits_s, dt)
+        early = self._frame_count <= min_hits
         states = uvsr_to_xyxy(st.mean[:, :4])
         for i, r in enumerate(st.records):
-            r.confirmed = r.hit_streak >= s.min_hits or (s.keep_confirmed and r.confirmed)
+            r.confirmed = r.hit_streak >= min_hits or (s.keep_confirmed and r.confirmed)
             if r.time_since_update == 0 and (r.confirmed or early):
                 v = np.full(3, np.nan)
                 if r.extra["has_xz"]:

@@ -5,6 +5,7 @@ forward) the tracker's configured ``frame_period_s`` is used.
 """
 from __future__ import annotations
 
+import math
 from typing import Optional
 
 from edge_app.types import Frame
@@ -32,3 +33,8 @@ class FrameClock:
 def frames_in(seconds: float, period_s: float) -> int:
     """``seconds`` in whole frames of ``period_s`` (nearest)."""
     return int(round(seconds / period_s))
+
+
+def frames_lasting(seconds: float, period_s: float) -> int:
+    """The fewest whole frames of ``period_s`` that last ``seconds`` (0 for 0)."""
+    return max(0, math.ceil(seconds / period_s - 1e-9))  # 0.12 / 0.04 is 2.9999999999999996

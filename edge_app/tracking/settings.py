@@ -56,12 +56,16 @@ class DepthSortSettings:
                              "taking a person at another depth, so it may bridge an occlusion as long as "
                              "DeepSORT/ByteTrack do (A_max / track_buffer 30 frames at 30 fps = 1 s)",
                              min=0.0, source="DeepSORT A_max and ByteTrack track_buffer, in seconds")
-    min_hits: int = param(3, "consecutive hits before a track is reported (counted in detections, not "
-                          "time: false detections are per-frame events)", min=0, source="SORT paper")
+    min_hits_s: float = param(0.12, "seconds of consecutive hits after a track's first frame before it is "
+                              "reported, in the fewest whole frames lasting that long: 3 at 25 fps, 1 at 5 Hz "
+                              "(reported on its second detection, as in ByteTrack). SORT's min_hits of 3 frames "
+                              "was set at 25-30 fps; counted in frames it hides a new person for 0.6 s at 5 Hz, "
+                              "and on TUD taken at 5 Hz 1 frame tracks better than 3 (bench/tracking.md)",
+                              min=0.0, source="SORT paper (min_hits = 3 at TUD's 25 fps), in seconds")
     keep_confirmed: bool = param(True, "a track that was confirmed stays confirmed while it lives and is "
                                  "reported as soon as it is matched again after coasting (DeepSORT's "
                                  "Confirmed state); false: SORT's rule, a re-found track is hidden for "
-                                 "min_hits frames again", source="DeepSORT (track states)")
+                                 "min_hits_s again", source="DeepSORT (track states)")
     iou_threshold: float = param(0.3, "minimum IoU to match", min=0.0, max=1.0, source="SORT paper")
     gate_probability: float = param(0.95, "chi-square quantile gating the (x, z) Mahalanobis distance "
                                     "(2 dof; 0.95 -> 5.99)", min=0.5, max=0.9999, source="OCBP paper")
