@@ -201,7 +201,7 @@ method, units or a reference implementation; no value was searched:
   before); group F1 eth following 0.800 vs 0.783 exact, zara01 still 0.711 vs 0.885 (the
   far people are missed), the others within 0.10.
 
-## Follow-up 5: depth_sort confirms new tracks in seconds (this table)
+## Follow-up 5: depth_sort confirms new tracks in seconds
 
 - tracking.depth_sort: SORT's `min_hits` = 3 frames becomes `min_hits_s` = 0.12 s (SORT's 3
   frames at TUD's 25 fps), counted in the fewest whole frames of the current period that
@@ -230,6 +230,29 @@ method, units or a reference implementation; no value was searched:
 - Pooled over all scenes (159 true group-frames), depth_sort group F1 0.793 vs 0.777 on exact
   boxes at 960 and 0.724 vs 0.777 at 640; per scene within 0.10 on 4 of 5 at 960 and 3 of 5
   at 640 (hotel still; zara01 still: the far people are missed at 640).
+
+## Follow-up 6: a pair that forms inside a crowd is grouped (this table)
+
+- groups.crowd (defect): in crowded mode (CIF >= eta) a person keeps the group label it held
+  most often over the last T frames; frames without a group counted as a label, so a person
+  with no group history kept "no group" and a pair that formed inside a crowd was never
+  reported (hotel still, follow-up 5: the true pair 174 + 175 crowded in all its frames, no
+  group in the whole run). Frames without a group no longer count, as in the authors' code
+  (a person without a group history keeps the per-frame grouping).
+- Checked on bench/groups.py, all annotated frames of the three scenes (not these windows):
+  image-space REGROUP F1 (T = 2/3), still / moving camera, eth 0.610 / 0.583 -> 0.639 / 0.640,
+  hotel 0.668 / 0.609 -> 0.629 / 0.638, zara01 0.561 / 0.684 -> 0.696 / 0.730; recall up and
+  precision down everywhere (still: eth 0.653 -> 0.611, hotel 0.626 -> 0.525, zara01 0.839 ->
+  0.802); group-track MOTA with true ids, still: eth 0.206 -> 0.144, hotel 0.284 -> 0.135,
+  zara01 0.287 -> 0.408. A trade, not a gain everywhere.
+- This table: person tracking and target rows identical to follow-up 5. Group F1 at 960,
+  exact boxes: eth following 0.783 -> 0.609, hotel still 0.235 -> 0.462; depth_sort: eth
+  following 0.762 -> 0.696, hotel still 0.000 -> 0.211 (the true pair in frames 10-11, 41 and
+  44; the standing people 180 + 204 near the camera, not an annotated group, grouped in
+  46-62, as the exact boxes do in 55-62). Pooled over the scenes, depth_sort 0.730 vs 0.756
+  exact at 960 (0.793 vs 0.777 before) and 0.705 vs 0.756 at 640; per scene within 0.10 on
+  4 of 5 at 960 (hotel still, gap 0.251) and 3 of 5 at 640 (hotel still 0.104, zara01 still
+  0.159).
 """
 
 

@@ -66,6 +66,22 @@ def test_crowded_mode_returns_the_most_frequent_label_of_the_last_t_frames(setti
     assert assignment == {1: None, 2: None, 3: None, 4: None}
 
 
+def test_a_pair_that_forms_inside_a_crowd_is_grouped(settings):
+    """Frames without a group are not a label a person held (the authors' code): in a crowd,
+    two people with no group history keep this frame's grouping. Counting 'no group' as a
+    label, the hotel-still scene never reported its one true pair (crowded in all its frames)."""
+    crowd = CrowdIndicator(settings)
+    close = np.array([[0, 180, 40, 300], [50, 180, 90, 300], [100, 180, 140, 300], [150, 180, 190, 300]], float)
+    for _ in range(5):
+        assignment, crowded, _ = crowd.update([1, 2, 3, 4], close, [])
+        assert crowded and assignment == {1: None, 2: None, 3: None, 4: None}
+    assignment, crowded, _ = crowd.update([1, 2, 3, 4], close, [[0, 1]])
+    assert crowded and assignment == {1: 1, 2: 1, 3: None, 4: None}
+    # kept and recorded: a one-frame split of the pair inside the crowd does not break it
+    assignment, _, _ = crowd.update([1, 2, 3, 4], close, [])
+    assert assignment == {1: 1, 2: 1, 3: None, 4: None}
+
+
 # --------------------------------------------------------------------------- tracker
 
 def test_new_tracker_starts_at_id_one_and_confirms_after_n_init(settings):

@@ -41,9 +41,11 @@ class CrowdIndicator:
 
         ``groups`` are lists of row indices into ``track_ids`` / ``boxes``.
         ``assignment`` maps every track id to a group label (or None): this frame's
-        grouping when not crowded, the most frequent label of the last T frames (this
-        one included; ties go to the most recent) when crowded. While crowded the history
-        records the label kept, not the per-frame one.
+        grouping when not crowded; when crowded, the group label the person held most often
+        over the last T frames (this one included; ties go to the most recent). Frames
+        without a group do not count (as in the authors' code: a person without a group
+        history keeps the per-frame grouping, so a pair that forms inside a crowd is
+        found). While crowded the history records the label kept, not the per-frame one.
         """
         ids = [int(t) for t in track_ids]
         if len(ids) != len(np.asarray(boxes).reshape(-1, 4)):
@@ -68,7 +70,7 @@ class CrowdIndicator:
             if crowded:
                 # Keep the label held most often; record what was kept, so a crowd that
                 # lasts longer than T/2 frames does not take over the history.
-                h[-1] = assignment[t] = _most_frequent(h)
+                h[-1] = assignment[t] = _most_frequent_group(h)
             else:
                 assignment[t] = label
             self._last_seen[t] = self._frame
@@ -81,15 +83,17 @@ class CrowdIndicator:
             del self._history[t], self._last_seen[t]
 
 
-def _most_frequent(labels: deque):
+def _most_frequent_group(labels: deque):
+    """The group label (not None) most frequent in ``labels``, the most recent on a tie;
+    None when there is none (the history includes this frame's label)."""
     counts: dict = {}
     for lab in labels:
-        counts[lab] = counts.get(lab, 0) + 1
+        if lab is not None:
+            counts[lab] = counts.get(lab, 0) + 1
+    if not counts:
+        return None
     best = max(counts.values())
-    for lab in reversed(labels):  # most recent among the most frequent
-        if counts[lab] == best:
-            return lab
-    return None
+    return next(lab for lab in reversed(labels) if counts.get(lab) == best)
 
 
 def assignment_to_groups(track_ids: Sequence[int], assignment: dict) -> list[np.ndarray]:

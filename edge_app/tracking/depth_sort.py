@@ -17,9 +17,9 @@ that period changes (a dropped frame) the per-frame velocities are rescaled to i
 Reporting follows SORT with its ``min_hits`` in seconds: a track is reported when matched
 and confirmed (consecutive hits after its first frame lasting ``min_hits_s``, in whole
 frames of the current period: 1 at 5 Hz, SORT's 3 at 25 fps), and during that many first
-frames of a run every matched track is. With ``keep_confirmed`` a confirmed track stays confirmed through a
-coast (DeepSORT's track states), so a person found again after an occlusion is reported at
-once. A track is deleted after ``max_age_s`` seconds unmatched, counted in whole frames of
+frames of a run every matched track is. With ``keep_confirmed`` a confirmed track stays
+confirmed through a coast (DeepSORT's track states), so a person found again after an
+occlusion is reported at once. A track is deleted after ``max_age_s`` seconds unmatched, counted in whole frames of
 the current frame period (time stamps of the frames, else ``frame_period_s``).
 ``Track.velocity`` is the camera-frame ``[vx, NaN, vz]`` in m/s (NaN while the track has no
 position).
