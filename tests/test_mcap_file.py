@@ -103,3 +103,25 @@ def test_a_retry_on_a_still_full_disk_leaves_no_empty_cut_files(tmp_path):
     rec.file.close()
     assert numbers(tmp_path / "raw.cut1.mcap") == [0] and numbers(path) == [2]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["raw.cut1.mcap", "raw.mcap"]
+
+
+def test_a_rotation_without_room_for_the_summary_leaves_a_cut_file(tmp_path):
+    path = tmp_path / "results.mcap"
+    rec = Recorder(path)
+    rec.add(0)
+    rec.file.flush()
+    rec.add(1)
+    finish = rec.w.finish
+
+    def full():
+        finish()
+        raise OSError(errno.ENOSPC, "No space left on device")
+    rec.w.finish = full
+    with pytest.raises(OSError):
+        rec.file.rotate()
+    assert rec.file.failed and not (tmp_path / "results.mcap.1").exists()
+    assert numbers(path) == [0]                      # cut at the last complete chunk
+    rec.file.flush()                                 # retry (retry_s 0): kept, a new file
+    rec.add(2)
+    rec.file.close()
+    assert numbers(tmp_path / "results.cut1.mcap") == [0] and numbers(path) == [2]

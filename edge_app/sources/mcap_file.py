@@ -20,6 +20,38 @@ from typing import Callable, Optional
 log = logging.getLogger(__name__)
 
 
+class _DirectFile:
+    """An unbuffered file whose ``write`` writes every byte or raises. Nothing waits in a
+    buffer, so after a failed write the file can be cut at a known offset and nothing
+    reaches it later (a Python buffer would be written out when closed or collected)."""
+
+    def __init__(self, path: Path):
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_CLOEXEC", 0), 0o644)
+        self._pos = 0
+
+    def write(self, data) -> int:
+        view = memoryview(data).cast("B")
+        while view:
+            n = os.write(self._fd, view)
+            view = view[n:]
+            self._pos += n
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def fileno(self) -> int:
+        return self._fd
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            fd, self._fd = self._fd, -1
+            os.close(fd)
+
+
 class McapFile:
     """``start(fh)`` begins a new file on the open handle and returns its started
     ``mcap.writer.Writer`` (schemas and channels registered); it is called again for each
@@ -39,7 +71,7 @@ class McapFile:
         self._open()
 
     def _open(self) -> None:
-        self._fh = open(self.path, "wb")
+        self._fh = _DirectFile(self.path)
         self._good = self._header_end = 0    # end of the last complete chunk / of the header
         self._ino = os.fstat(self._fh.fileno()).st_ino
         try:
@@ -84,7 +116,11 @@ class McapFile:
 
     def rotate(self) -> None:
         """Finish this file, keep it as ``<name>.1`` (replacing the previous one), start anew."""
-        self.writer.finish()
+        try:
+            self.writer.finish()
+        except OSError as e:
+            self._fail(e)     # no room for the summary: the file stays cut at its last chunk
+            raise
         self._fh.close()
         os.replace(self.path, self.path.with_name(self.path.name + ".1"))
         self._open()
@@ -151,8 +187,7 @@ class McapFile:
         self._abandon()
 
     def _abandon(self) -> None:
-        raw = self._fh.detach()  # drop Python's buffer: it may hold a partial chunk
         try:
-            raw.close()
+            self._fh.close()
         except OSError:
             pass
