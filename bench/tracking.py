@@ -60,6 +60,7 @@ SORT_PUBLISHED_CAMPUS = {"MOTA": 0.627, "IDs": 6}
 # Which boxmot tracker implements the same algorithm as ours (for the speed ratio).
 SAME_ALGORITHM = {"bytetrack": "boxmot-bytetrack"}
 IMAGE_SHAPE = (480, 640, 3)         # TUD frames are 640x480; boxmot wants an image argument
+FIGURES = ("MOTA", "IDF1", "HOTA", "IDs", "FP", "FN")
 
 
 class OurTracker:
@@ -188,13 +189,12 @@ def summarise(results, times):
     for name, seqs in results.items():
         fig = score_sequences(list(seqs.values()))
         t = np.asarray(times[name])
-        keys = ("MOTA", "IDF1", "HOTA", "IDs", "FP", "FN")
         table[name] = {
-            "per_sequence": {s: {k: fig["per_sequence"][s][k] for k in keys} |
+            "per_sequence": {s: {k: fig["per_sequence"][s][k] for k in FIGURES} |
                              {"devkit_MOTA": fig["per_sequence"][s]["devkit"]["MOTA"],
                               "devkit_IDs": fig["per_sequence"][s]["devkit"]["IDs"]}
                              for s in SEQUENCES},
-            "OVERALL": {k: fig["OVERALL"][k] for k in keys},
+            "OVERALL": {k: fig["OVERALL"][k] for k in FIGURES},
             "update_ms": {"mean": float(t.mean()), "p50": float(np.median(t)),
                           "p95": float(np.percentile(t, 95)), "n": int(t.size)},
         }
@@ -269,9 +269,10 @@ def main(argv=None):
     robot_sequences = load_sequences(int(FRAME_RATE / ROBOT_RATE))
     slow, version = tracker_factories(ROBOT_RATE)
     slow_results, _, _ = run_all(slow, 1, robot_sequences)
-    keys = ("MOTA", "IDF1", "HOTA", "IDs", "FP", "FN")
-    robot_rate = {name: {k: score_sequences(list(seqs.values()))["OVERALL"][k] for k in keys}
-                  for name, seqs in slow_results.items()}
+    robot_rate = {}
+    for name, seqs in slow_results.items():
+        overall = score_sequences(list(seqs.values()))["OVERALL"]   # once per tracker
+        robot_rate[name] = {k: overall[k] for k in FIGURES}
     meta = {"when": time.strftime("%Y-%m-%d %H:%M"), "machine": f"{platform.machine()} {os.cpu_count()} CPUs",
             "python": platform.python_version(), "boxmot": version or "not installed",
             "mean_dets_per_frame": float(np.mean(n_dets)), "repeats": args.repeats,

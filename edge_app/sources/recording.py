@@ -49,11 +49,6 @@ class FrameRecorder:
                     for topic, encoding in ((COLOR, "jpeg"), (DEPTH, "png16"), (INFO, "json"), (POSE, "json"))}
         return self._writer
 
-    @property
-    def failed(self) -> Optional[str]:
-        """Why writing is stopped (disk full) until the next retry; None while writing."""
-        return self._file.failed
-
     def write(self, frame: Frame) -> None:
         ok, jpg = cv2.imencode(".jpg", frame.bgr, [cv2.IMWRITE_JPEG_QUALITY, self.quality])
         if not ok:

@@ -19,8 +19,9 @@ and confirmed (consecutive hits after its first frame lasting ``min_hits_s``, in
 frames of the current period: 1 at 5 Hz, SORT's 3 at 25 fps), and during that many first
 frames of a run every matched track is. With ``keep_confirmed`` a confirmed track stays
 confirmed through a coast (DeepSORT's track states), so a person found again after an
-occlusion is reported at once. A track is deleted after ``max_age_s`` seconds unmatched, counted in whole frames of
-the current frame period (time stamps of the frames, else ``frame_period_s``).
+occlusion is reported at once. A track is deleted after ``max_age_s`` seconds unmatched,
+counted in whole frames of the current frame period (time stamps of the frames, else
+``frame_period_s``).
 ``Track.velocity`` is the camera-frame ``[vx, NaN, vz]`` in m/s (NaN while the track has no
 position).
 """
@@ -147,7 +148,7 @@ class DepthSortTracker:
                 if r.extra["has_xz"]:
                     v[[0, 2]] = st.mean[i, XZ_VELOCITY] / dt
                 out.append(make_track(r, states[i], v))
-        max_age = frames_in(self.settings.max_age_s, dt)
+        max_age = frames_in(s.max_age_s, dt)
         st.keep(np.array([r.time_since_update <= max_age for r in st.records], dtype=bool))
         return out
 

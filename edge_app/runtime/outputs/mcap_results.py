@@ -131,11 +131,6 @@ class McapResults(ThreadedOutput):
         self.path = self._file.path
         super().__init__(queue_size, flush_every_s)
 
-    @property
-    def failed(self) -> str | None:
-        """Why the recording is stopped (disk full) until its next retry; None while writing."""
-        return self._file.failed
-
     def _start(self, fh):
         """A new file on ``fh``: schemas and channels; returns the underlying mcap Writer."""
         from mcap.writer import CompressionType
