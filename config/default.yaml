@@ -44,6 +44,7 @@ inference:
   trt_fp16: true  # TensorRT builds FP16 engines from the FP32 graph (trt_fp16_enable)
   trt_workspace_mb: 1024  # TensorRT builder workspace
   intra_op_threads: 2  # CPU threads per session (0 = onnxruntime's default)
+  allow_spinning: true  # CPU sessions' pool threads spin-wait for work after each op (session.intra_op.allow_spinning): lower latency on an idle CPU, but the spinning takes cores that other threads (video encoder, re-ID workers) need on a small CPU [source: onnxruntime default]
   warmup_runs: 1  # inferences run at session creation to prove it works
   verify_sha256: true  # check each model file's sha256 against models/manifest.json
   require_providers: []  # providers that must run the models, e.g. [tensorrt] on a Jetson: without them the start fails (or warns, see on_missing_provider) instead of running at CPU speed
@@ -58,6 +59,7 @@ detector:
   iou_threshold: 0.7  # NMS IoU [source: Ultralytics default]
   max_detections: 300  # upper bound of persons per frame after NMS
   min_box_px: 2.0  # boxes thinner than this are dropped
+  intra_op_threads: 0  # CPU threads of the detector's sessions (0 = inference.intra_op_threads)
   cpu_precision: fp32  # graph the CPU provider runs: fp32, or int8 (static QDQ quantization made by the export step; see README 'Detector settings')
   # second pass over the band where far people stand
   band:
@@ -75,6 +77,7 @@ embedder:
   input_height: 256  # crop height fed to the CNN
   input_width: 128  # crop width fed to the CNN
   max_batch: 32  # crops per inference call
+  intra_op_threads: 0  # CPU threads of the embedder's session (0 = inference.intra_op_threads)
   min_crop_px: 2  # a box whose clipped crop is thinner than this gets NaN descriptors
 # person tracking
 tracking:
@@ -258,6 +261,7 @@ runtime:
   log_every_s: 10.0  # period of the one-line status log (0 = never)
   realtime: auto  # frame policy: true = grab the newest frame each tick, older ones are dropped and counted (live sources; a file is replayed at its own fps); false = read every frame in order, never drop (files: demo, eval); auto = true for camera:N/oak, false for files
   pace_ordered: false  # with realtime false, also hold the loop to rate_hz (false: a file is processed as fast as the stages allow)
+  background_nice: 0  # the output writers (video encoder, files, streams) and the re-ID workers run this much nicer than the loop (Linux thread nice; 0 = the same priority): on a small CPU the kernel then gives the loop's detector and embedder the cores first and the queues absorb the rest [source: ours]
   timing_window: 20000  # latest samples per stage kept for percentiles (n, mean, std, min, max cover the whole run) [source: chosen here (> 1 h at 5 Hz)]
   frame_wait_s: 1.0  # realtime: how long one wait for a new frame lasts before the loop checks for stop and logs a stall
   stall_warn_s: 5.0  # log a warning when no frame arrived for this long
@@ -301,6 +305,7 @@ outputs:
   jsonl_max_mb: 0.0  # past this size frames.jsonl is kept as frames.jsonl.<N> (next free N, never overwritten) (0 = never; set it for `serve`)
   save_video: false  # write the annotated video DIR/annotated.<webm|mp4|avi> (video_codec)
   video_fps: 0.0  # annotated video rate (0 = the source's rate, else rate_hz)
+  video_scale: 1.0  # annotated video size as a fraction of the frame's (drawn at full size, then shrunk; encoding cost falls with the pixel count) [source: ours]
   video_codec: vp8  # annotated video: vp8 or vp9 -> annotated.webm (browsers play both; vp9 is smaller but encodes several times slower: at 768x576 it cannot keep 5 fps on 2 cores), mp4v -> annotated.mp4 (MPEG-4 part 2, which browsers do not play), mjpg -> annotated.avi
   dir: ''  # `serve` writes here; '' = $STATE_DIRECTORY (systemd) or ./out
   blur_faces: true  # every image kept or sent (thumbnails, annotated video, raw recording, live image streams) has the faces pixelated, from the head keypoints [source: ours (privacy by default)]

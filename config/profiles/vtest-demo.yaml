@@ -23,6 +23,10 @@ source:
   video_fps: 7            # vtest.avi is PETS09-S2L1, recorded at 7 fps (its seqinfo.ini); the file says 10
 runtime:
   pace_ordered: true      # every frame, the loop held to its 5 Hz (deadline misses are reported)
+  background_nice: 10     # the video encoder and the re-ID workers yield the 2 cores to the loop
+inference:
+  allow_spinning: false   # ONNX Runtime's spinning pool threads took ~45 % of the CPU the demo needs
+                          # on 2 cores (bench/results/demo_rate.md)
 reid:
   selection:
     mode: nearest_center  # the demo picks its target at start: the person nearest the image centre

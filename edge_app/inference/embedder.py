@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from edge_app.inference.manifest import ModelError, REBUILD_HINT
-from edge_app.inference.session import FallbackSession
+from edge_app.inference.session import FallbackSession, with_threads
 from edge_app.inference.settings import EmbedderSettings, InferenceSettings
 
 
@@ -30,8 +30,9 @@ class Embedder:
                  inference_settings: InferenceSettings, manifest: Optional[dict] = None):
         self.settings = embedder_settings
         # FallbackSession: a provider failing at run time hands over to the next one.
-        self.session, _, self.entry = FallbackSession.create(models_dir, embedder_settings.model,
-                                                             inference_settings, manifest=manifest)
+        self.session, _, self.entry = FallbackSession.create(
+            models_dir, embedder_settings.model, with_threads(inference_settings, embedder_settings.intra_op_threads),
+            manifest=manifest)
         meta = self.entry.meta
         self.height = int(meta.get("input_height", embedder_settings.input_height))
         self.width = int(meta.get("input_width", embedder_settings.input_width))

@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 
 from edge_app.inference.manifest import ModelError
-from edge_app.inference.session import FallbackSession
+from edge_app.inference.session import FallbackSession, with_threads
 from edge_app.inference.settings import BandSettings, DetectorSettings, InferenceSettings
 from edge_app.types import NUM_KEYPOINTS, Detections
 
@@ -180,6 +180,7 @@ class PoseDetector:
         self.settings = settings
         self.decoder = PoseDecoder(settings)
         precision_for = {"cpu": settings.cpu_precision}
+        inference = with_threads(inference, settings.intra_op_threads)
         # a provider that fails at run time hands over to the next one (session.py)
         self.session, _, self.entry = FallbackSession.create(models_dir, settings.model, inference,
                                                              precision_for=precision_for)

@@ -102,6 +102,11 @@ def zero_feed(session, dynamic: int = 1) -> dict:
     return feed
 
 
+def with_threads(settings: InferenceSettings, threads: int) -> InferenceSettings:
+    """``settings`` with a model's own CPU thread count (0 keeps ``intra_op_threads``)."""
+    return replace(settings, intra_op_threads=threads) if threads else settings
+
+
 def _open_on(kind: str, path: Path, settings: InferenceSettings, rt, factory: Callable,
              warmup: Optional[Callable]) -> tuple:
     """The session for ``path`` on provider ``kind`` (CPU behind it for the nodes it does not
@@ -110,6 +115,9 @@ def _open_on(kind: str, path: Path, settings: InferenceSettings, rt, factory: Ca
     opts = rt.SessionOptions()
     if settings.intra_op_threads:
         opts.intra_op_num_threads = settings.intra_op_threads
+    if not settings.allow_spinning:
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        opts.add_session_config_entry("session.inter_op.allow_spinning", "0")
     opts.graph_optimization_level = rt.GraphOptimizationLevel.ORT_ENABLE_ALL
     providers = [_provider_options(kind, settings)]
     if kind != "cpu":

@@ -16,6 +16,10 @@ class InferenceSettings:
     trt_fp16: bool = param(True, "TensorRT builds FP16 engines from the FP32 graph (trt_fp16_enable)")
     trt_workspace_mb: int = param(1024, "TensorRT builder workspace", min=64)
     intra_op_threads: int = param(2, "CPU threads per session (0 = onnxruntime's default)", min=0)
+    allow_spinning: bool = param(True, "CPU sessions' pool threads spin-wait for work after each op "
+                                 "(session.intra_op.allow_spinning): lower latency on an idle CPU, but "
+                                 "the spinning takes cores that other threads (video encoder, re-ID "
+                                 "workers) need on a small CPU", source="onnxruntime default")
     warmup_runs: int = param(1, "inferences run at session creation to prove it works", min=1)
     verify_sha256: bool = param(True, "check each model file's sha256 against models/manifest.json")
     require_providers: list[str] = param([], "providers that must run the models, e.g. [tensorrt] on a "
@@ -76,6 +80,8 @@ class DetectorSettings:
     iou_threshold: float = param(0.7, "NMS IoU", min=0.0, max=1.0, source="Ultralytics default")
     max_detections: int = param(300, "upper bound of persons per frame after NMS", min=1)
     min_box_px: float = param(2.0, "boxes thinner than this are dropped", min=0.0)
+    intra_op_threads: int = param(0, "CPU threads of the detector's sessions (0 = "
+                                  "inference.intra_op_threads)", min=0)
     cpu_precision: str = param("fp32", "graph the CPU provider runs: fp32, or int8 (static QDQ "
                                "quantization made by the export step; see README 'Detector settings')",
                                choices=["fp32", "int8"])
@@ -93,4 +99,6 @@ class EmbedderSettings:
     input_height: int = param(256, "crop height fed to the CNN", min=32)
     input_width: int = param(128, "crop width fed to the CNN", min=16)
     max_batch: int = param(32, "crops per inference call", min=1)
+    intra_op_threads: int = param(0, "CPU threads of the embedder's session (0 = inference.intra_op_threads)",
+                                  min=0)
     min_crop_px: int = param(2, "a box whose clipped crop is thinner than this gets NaN descriptors", min=1)

@@ -95,8 +95,9 @@ class TargetReID:
         self._started = start
         if self.s.workers.scorer == "onnxruntime":
             self._onnx = self._onnx_scorer(models_dir)
-        self.trainer_worker = Worker("reid-train", self._train_loop, self.s.workers.restart_backoff_s)
-        self.scorer_worker = Worker("reid-score", self._score_loop, self.s.workers.restart_backoff_s)
+        nice = self.cfg.runtime.background_nice
+        self.trainer_worker = Worker("reid-train", self._train_loop, self.s.workers.restart_backoff_s, nice)
+        self.scorer_worker = Worker("reid-score", self._score_loop, self.s.workers.restart_backoff_s, nice)
         if start:
             self.trainer_worker.start()
             self.scorer_worker.start()

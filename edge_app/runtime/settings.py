@@ -49,6 +49,11 @@ class RuntimeSettings:
         choices=["auto", True, False])
     pace_ordered: bool = param(False, "with realtime false, also hold the loop to rate_hz "
                                "(false: a file is processed as fast as the stages allow)")
+    background_nice: int = param(0, "the output writers (video encoder, files, streams) and the re-ID "
+                                 "workers run this much nicer than the loop (Linux thread nice; 0 = "
+                                 "the same priority): on a small CPU the kernel then gives the loop's "
+                                 "detector and embedder the cores first and the queues absorb the rest",
+                                 min=0, max=19, source="ours")
     timing_window: int = param(20000, "latest samples per stage kept for percentiles "
                                "(n, mean, std, min, max cover the whole run)", min=10,
                                source="chosen here (> 1 h at 5 Hz)")
@@ -116,6 +121,9 @@ class OutputSettings:
                                 "(0 = never; set it for `serve`)", min=0.0)
     save_video: bool = param(False, "write the annotated video DIR/annotated.<webm|mp4|avi> (video_codec)")
     video_fps: float = param(0.0, "annotated video rate (0 = the source's rate, else rate_hz)", min=0.0)
+    video_scale: float = param(1.0, "annotated video size as a fraction of the frame's (drawn at full "
+                               "size, then shrunk; encoding cost falls with the pixel count)",
+                               min=0.1, max=1.0, source="ours")
     video_codec: str = param("vp8", "annotated video: vp8 or vp9 -> annotated.webm (browsers play both; "
                              "vp9 is smaller but encodes several times slower: at 768x576 it cannot keep 5 fps on 2 cores), mp4v -> annotated.mp4 (MPEG-4 part 2, "
                              "which browsers do not play), mjpg -> annotated.avi",

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import os
 import threading
 import time
 from typing import Optional
@@ -20,6 +21,23 @@ def cap_blas_threads(n: int) -> None:
     except ImportError:  # optional: without it BLAS keeps its default
         return
     threadpool_limits(limits=n, user_api="blas")
+
+
+def renice_thread(thread: Optional[threading.Thread], n: int) -> bool:
+    """Make a started ``thread`` ``n`` nicer than it is (Linux keeps a nice value per thread;
+    raising it needs no privilege). False where the OS does not allow it (then nothing changes)."""
+    if n <= 0 or thread is None or thread.native_id is None:
+        return n <= 0
+    # an ended thread's id may name another thread, or another process: only our live threads
+    if not thread.is_alive() or not os.path.exists(f"/proc/self/task/{thread.native_id}"):
+        return False
+    try:
+        now = os.getpriority(os.PRIO_PROCESS, thread.native_id)
+        os.setpriority(os.PRIO_PROCESS, thread.native_id, min(19, now + n))
+        return True
+    except (AttributeError, OSError) as e:   # not Linux, or the thread already ended
+        log.debug("cannot renice %s: %s", thread.name, e)
+        return False
 
 
 class Mailbox:
@@ -76,8 +94,9 @@ class BoundedQueue:
 class Worker:
     """A daemon thread running ``loop(stop_event)``, restarted with back-off when it dies."""
 
-    def __init__(self, name: str, loop, backoff_s: float):
+    def __init__(self, name: str, loop, backoff_s: float, nice: int = 0):
         self.name, self.loop, self.backoff0 = name, loop, backoff_s
+        self.nice = nice   # how much nicer than the loop it runs (runtime.background_nice)
         self.stop = threading.Event()
         self.thread: Optional[threading.Thread] = None
         self.restarts = 0
@@ -88,6 +107,7 @@ class Worker:
     def start(self) -> None:
         self.thread = threading.Thread(target=self._run, name=self.name, daemon=True)
         self.thread.start()
+        renice_thread(self.thread, self.nice)
 
     def _run(self) -> None:
         try:

@@ -50,7 +50,7 @@ def open_outputs(settings, out_dir: Optional[str], fps: float, save_video: bool 
                 from edge_app.runtime.outputs.video import VideoOutput, video_path
 
                 opened.append(VideoOutput(video_path(out, settings.video_codec), settings.video_fps or fps,
-                                          settings.video_codec, q))
+                                          settings.video_codec, q, settings.video_scale))
         if settings.zmq:
             from edge_app.runtime.outputs.zmq_pub import ZmqPublisher
 
@@ -75,15 +75,23 @@ def open_outputs(settings, out_dir: Optional[str], fps: float, save_video: bool 
     except Exception:
         close_outputs(opened, 2.0)
         raise
+    if runtime is not None and runtime.background_nice:
+        for o in opened:
+            o.renice(runtime.background_nice)
     return opened
 
 
 def close_outputs(outputs: list, timeout: float) -> dict:
-    """Close every output (each gets ``timeout``); returns their final stats by name."""
+    """Close every output (each gets ``timeout``); returns their final stats by name. An output
+    that dropped frames (its queue was full) says so in the log, naming its file."""
     stats = {}
     for o in outputs:
         ok = o.close(timeout)
         s = o.stats()
         s["closed_cleanly"] = ok
         stats[o.name] = s
+        if s.get("dropped"):
+            where = getattr(o, "path", None)
+            log.warning("%s%s: %d of %d frames dropped (its queue was full: the writer fell behind)",
+                        o.name, f" ({where})" if where else "", s["dropped"], s["dropped"] + s.get("written", 0))
     return stats

@@ -53,6 +53,12 @@ class ThreadedOutput:
             self.dropped += 1
             return False
 
+    def renice(self, n: int) -> bool:
+        """Run the writer thread ``n`` nicer than the loop (runtime.background_nice)."""
+        from edge_app.runtime.worker_threads import renice_thread
+
+        return renice_thread(self._thread, n)
+
     @property
     def lag(self) -> int:
         """Items waiting to be written."""

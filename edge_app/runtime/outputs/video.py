@@ -99,8 +99,10 @@ class VideoOutput(ThreadedOutput):
     name = "video"
     wants_image = True
 
-    def __init__(self, path: str | Path, fps: float, codec: str = "vp8", queue_size: int = 64):
+    def __init__(self, path: str | Path, fps: float, codec: str = "vp8", queue_size: int = 64,
+                 scale: float = 1.0):
         self.path = Path(path)
+        self.scale = float(scale)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.fps = float(fps)
         self.codec = codec
@@ -128,16 +130,21 @@ class VideoOutput(ThreadedOutput):
             return
         if self._writer is None:
             h, w = image.shape[:2]
-            self._size = (w, h)
+            # even sizes: the VP8/VP9 encoders want 4:2:0 chroma
+            self._size = (max(2, 2 * round(w * self.scale / 2)), max(2, 2 * round(h * self.scale / 2)))
+            self._full = (w, h)
             self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*self.fourcc),
                                            self.fps, self._size)
             if not self._writer.isOpened():
                 self._writer = None
                 raise RuntimeError(f"{self.path}: OpenCV cannot open a {self.codec} video writer")
-        if (image.shape[1], image.shape[0]) != self._size:
-            image = cv2.resize(image, self._size)
+        if (image.shape[1], image.shape[0]) != self._full:
+            image = cv2.resize(image, self._full)
         t0 = time.perf_counter()
-        self._writer.write(draw(image, record))
+        shown = draw(image, record)
+        if self._size != self._full:
+            shown = cv2.resize(shown, self._size, interpolation=cv2.INTER_AREA)
+        self._writer.write(shown)
         self._write_s += time.perf_counter() - t0
 
     def _close(self) -> None:
