@@ -43,14 +43,16 @@ SCENES = ("eth", "hotel", "zara01")
 PUBLISHED_F1_23 = {"eth": {"DANTE": 0.515, "T-DANTE": 0.609}, "hotel": {"DANTE": 0.476, "T-DANTE": 0.533},
                    "zara01": {"DANTE": 0.828, "T-DANTE": 0.826}}  # T-DANTE paper, via data README
 CROWD_GRID = {"crowd.eta": (3, 4, 6, 1000), "crowd.history_s": (0.25, 0.5, 1.0, 2.0)}  # eta 1000: never crowded
+NEWCOMERS = ("apart", "join")  # the crowd rule for people without a group-track id (crowd.py)
 GRIDS = {
     "image": ({"image.alpha": (0.7, 0.8, 0.9), "image.kappa_px": (10.0, 20.0, 40.0),
-               "image.beta_rule": ("mean", "min", "max")}, CROWD_GRID),
+               "image.beta_rule": ("mean", "min", "max")}, CROWD_GRID, {"crowd.newcomers": NEWCOMERS}),
     "metric-world": ({"metric.max_distance_m": (1.0, 1.2, 1.4, 1.6, 1.8, 2.0, 2.4),
                       "metric.max_speed_difference_mps": (0.3, 0.5, 0.7, 1.0),
                       "metric.standing_speed_mps": (0.1, 0.3, 0.5)},),
     "metric-camera": ({"metric.max_distance_m": (0.8, 1.0, 1.2, 1.4, 1.6, 2.0),
-                       "metric.max_speed_difference_mps": (0.5, 0.7, 1.0, 1.5)}, CROWD_GRID),
+                       "metric.max_speed_difference_mps": (0.5, 0.7, 1.0, 1.5)}, CROWD_GRID,
+                      {"crowd.newcomers_metric": NEWCOMERS}),
 }
 VARIANTS = (("regroup", "still", "image"), ("regroup", "moving", "image"),
             ("regroup-metric", "world", "metric-world"),
@@ -62,6 +64,8 @@ SIZES = (10, 20, 50, 200)
 # fix alone, without the units fix, for the before / after attribution.
 OLD_COUNTS = "REGROUP, crowd fix only (old frame counts at 2.5 Hz)"
 OLD_COUNT_PARAMS = {"crowd.history_s": 4.0, "track.n_init_s": 1.2, "track.max_age_s": 40.0}
+JOIN = "REGROUP, crowd newcomers join (the earlier rule)"
+CROWD_OFF = "REGROUP, crowd rule off (eta never reached)"
 
 
 def with_params(settings, params: dict):
@@ -158,6 +162,8 @@ def table_one(run: Runner) -> dict:
             cases = [(m, label, {}, "") for m, label in DETECTORS]
             cases += [("regroup", "REGROUP, no member-overlap stage", {"track.member_matching": False}, ""),
                       ("regroup", OLD_COUNTS, OLD_COUNT_PARAMS, ""),
+                      ("regroup", JOIN, {"crowd.newcomers": "join"}, ""),
+                      ("regroup", CROWD_OFF, {"crowd.eta": 1000}, ""),
                       ("regroup", "REGROUP on SORT person tracks", {}, "sort")]
             for method, label, params, tracker in cases:
                 f = run.full(scene, method, camera, params, tracker)
@@ -316,6 +322,12 @@ def main() -> int:
             held[s] > PUBLISHED_F1_23[s]["T-DANTE"] for s in SCENES),
         "under_1ms_cpu_per_frame_for_20_people": results["timing_ms"]["20"]["cpu_mean_ms"] < 1.0,
     }
+    if "before" in results:  # image REGROUP, true-id person tracks, paper defaults
+        after = {k: results["table1"][k.replace("/true ids", "/REGROUP")]["MOTA"]
+                 for k in results["before"]["rows"] if k.endswith("/true ids")}
+        results["mota_change"] = {k: v - results["before"]["rows"][k]["mot"]["MOTA"] for k, v in after.items()}
+        results["goals"]["group_track_mota_kept_or_raised_every_scene_and_camera"] = all(
+            d >= -1e-9 for d in results["mota_change"].values())
     os.makedirs(args.out, exist_ok=True)
     for cam in ("still", "moving") if "table" in parts else ():
         plot_fig5(results["fig5"][cam], os.path.join(args.out, f"groups_fig5_{cam}.png"),
@@ -382,20 +394,25 @@ def render_markdown(r: dict) -> str:
               "Before: the same evaluation on commit 4c49bfc (bench/results/groups_before.json); after: this run "
               "(REGROUP image-space, paper defaults).", "",
               "'crowd fix only': the new crowd history with 4c49bfc's frame counts at 2.5 Hz (T 4 s, n_init "
-              "1.2 s, A_max 40 s), so the two fixes' shares show.", "",
-              "| scene | camera | person tracks | MOTA before | MOTA crowd fix only | MOTA after | FP before / after | "
-              "IDsw before | IDsw after | F1 before | F1 after |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+              "1.2 s, A_max 40 s), so the two fixes' shares show. 'newcomers join': the crowd rule as first "
+              "fixed (a person without a group-track id joins the kept group its mates hold); 'crowd off': "
+              "eta never reached.", "",
+              "| scene | camera | person tracks | MOTA before | MOTA crowd fix only | MOTA newcomers join | "
+              "MOTA crowd off | MOTA after | after - before | FP before / after | FN before / after | "
+              "IDsw before / after | F1 before | F1 after |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for key, b in r["before"]["rows"].items():
             scene, cam, pt = key.split("/")
             label = "REGROUP" if pt == "true ids" else "REGROUP on SORT person tracks"
             a = r["table1"].get(f"{scene}/{cam}/{label}")
             if a is None:
                 continue
-            mid = r["table1"].get(f"{scene}/{cam}/{OLD_COUNTS}") if pt == "true ids" else None
-            L.append(f"| {scene} | {cam} | {pt} | {b['mot']['MOTA']:.3f} | {_fmt(mid['MOTA']) if mid else '-'} | "
-                     f"{a['MOTA']:.3f} | {b['mot']['FP']} / {a['FP']} | {b['mot']['IDs']} | "
-                     f"{a['IDsw']} | {b['f1_23']:.3f} | {a['F1']:.3f} |")
+            alt = {lab: r["table1"].get(f"{scene}/{cam}/{lab}") if pt == "true ids" else None
+                   for lab in (OLD_COUNTS, JOIN, CROWD_OFF)}
+            L.append(f"| {scene} | {cam} | {pt} | {b['mot']['MOTA']:.3f} | "
+                     + " | ".join(_fmt(v["MOTA"]) if v else "-" for v in alt.values())
+                     + f" | {a['MOTA']:.3f} | {a['MOTA'] - b['mot']['MOTA']:+.3f} | {b['mot']['FP']} / {a['FP']} | "
+                     f"{b['mot']['FN']} / {a['FN']} | {b['mot']['IDs']} / {a['IDsw']} | {b['f1_23']:.3f} | {a['F1']:.3f} |")
     L += ["", "## Fig. 5: group-box precision and recall vs IoU (pooled over the scenes)", "",
           "![still](groups_fig5_still.png)", "", "![moving](groups_fig5_moving.png)", ""]
     for cam, curves in r["fig5"].items():

@@ -161,6 +161,8 @@ groups:
   crowd:
     eta: 4  # crowded when the largest D_w-connected cluster has at least this many people [source: REGROUP authors' code (UCSD-RHC-Lab/regroup-hri)]
     history_s: 0.5  # T: seconds of each person's group-track ids (t = -1 .. -T, this frame excluded) the crowded mode votes over, in the fewest whole frames lasting that long at the current rate (10 at 20 fps, 3 at 5 Hz, 2 at 2.5 Hz) [source: REGROUP paper (Taylor & Riek, HRI 2022) (T = 10 frames at its 20 fps)]
+    newcomers: apart  # image-space detectors, crowded frame, a person with no group-track id in the window: 'apart' groups it only with this frame's mates that have none (or with a kept group that is one person here), 'join' puts it in the kept group most of its mates hold [source: ours]
+    newcomers_metric: join  # the same for regroup-metric (its links come from positions, not from the overlapping boxes that make a frame crowded) [source: ours]
   # group tracker
   track:
     n_init_s: 0.15  # seconds of consecutive hits that confirm a group track, in the fewest whole frames lasting that long and never fewer than 2 (a first detection shows no persistence): 3 at 20 fps, 2 at 5 Hz and 2.5 Hz; 1 only at <= 0.05 s [source: REGROUP paper (Taylor & Riek, HRI 2022) (n_init = 3 frames at its 20 fps)]

@@ -136,6 +136,46 @@ def test_a_one_frame_grouping_is_not_frozen_into_the_crowd(settings):
         assert c and (pipe.last_detected == [[1, 2]]) == kept and (members == [[1, 2]]) == kept, frames_grouped
 
 
+def _pair_then_a_newcomer_pair_merged_by_a_crowd(settings, method="regroup"):
+    """At 2.5 Hz: {1, 2} confirmed; {3, 4} grouped once (its track tentative), then a crowded
+    frame in which the per-frame detector merges both pairs (their boxes overlap)."""
+    pipe = GroupPipeline(dataclasses.replace(settings, method=method))
+    pair = [person(1, 0), person(2, 50)]
+    pipe.detector.detect = lambda *a, **k: [np.array([0, 1])]  # noqa: E731
+    log = run(pipe, [pair] * 3, fps=2.5)
+    gid = log[-1][2][(1, 2)]
+    apart = pair + [person(3, 500), person(4, 550)]
+    pipe.detector.detect = lambda *a, **k: [np.array([0, 1]), np.array([2, 3])]  # noqa: E731
+    run(pipe, [apart], fps=2.5, start=3)
+    abreast = pair + [person(3, 100), person(4, 150)]
+    pipe.detector.detect = lambda *a, **k: [np.array([0, 1, 2, 3])]  # noqa: E731
+    (c, members, ids), = run(pipe, [abreast], fps=2.5, start=4)
+    return c, pipe.last_detected, members, ids, gid
+
+
+def test_newcomers_do_not_enlarge_a_kept_group_in_a_crowd(settings):
+    """zara01 (still camera) trace: two true pairs walk abreast; the second pair's track was
+    not yet confirmed, so in the crowded frame its people had no group-track id, and the
+    per-frame detector had merged the pairs. Joining "the kept group most mates hold" glued
+    them into one track (an FP and two misses per frame, for frames on end). In a crowd the
+    per-frame links are what is unreliable: newcomers group only among themselves, and the
+    kept pair keeps its members and id."""
+    c, detected, members, ids, gid = _pair_then_a_newcomer_pair_merged_by_a_crowd(settings)
+    assert c and sorted(detected) == [[1, 2], [3, 4]]
+    assert members == [[1, 2], [3, 4]] and ids[(1, 2)] == gid  # {3, 4}: its second hit confirms it
+
+
+def test_newcomers_join_a_kept_group_with_the_metric_detector(settings):
+    """The metric variant's links come from positions, not from the overlapping boxes that make
+    the frame crowded: a newcomer its links join to a kept group joins it (``newcomers_metric``
+    'join'); the earlier rule stays available to image-space REGROUP as 'join'."""
+    c, detected, members, ids, gid = _pair_then_a_newcomer_pair_merged_by_a_crowd(settings, "regroup-metric")
+    assert c and detected == [[1, 2, 3, 4]] and ids == {(1, 2, 3, 4): gid}
+    joined = with_crowd(settings, newcomers="join")
+    c, detected, _, ids, gid = _pair_then_a_newcomer_pair_merged_by_a_crowd(joined)
+    assert detected == [[1, 2, 3, 4]] and ids == {(1, 2, 3, 4): gid}
+
+
 def test_the_history_is_t_seconds_of_past_frames(settings):
     """T = 0.5 s: 10 frames at 20 fps, 2 at 2.5 Hz. A pair seen together 3 frames earlier
     is kept at 20 fps and not at 2.5 Hz (it was 10 frames, 4 s, at 2.5 Hz before)."""

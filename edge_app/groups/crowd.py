@@ -11,9 +11,16 @@ does not change when a lower-id person joins a group, and two groups that share 
 keep two labels.
 
 Frames in which a person was in no group do not count (as in the authors' code). A person
-with no group-track id in the window keeps this frame's grouping: it joins the kept group
-most of its per-frame group mates hold, or, when none of them holds one, forms a group with
-them (a pair that forms inside a crowd is found).
+with no group-track id in the window (a newcomer; the paper is silent, the rules are ours)
+keeps this frame's grouping, ``crowd.newcomers``:
+
+- ``apart`` (image-space detectors): it groups only with its per-frame mates that are
+  newcomers too, or with a kept group that is a single person in this frame. A crowd is
+  where the per-frame links are unreliable (overlapping boxes merge side-by-side groups),
+  so they do not enlarge a group the history keeps; a pair that forms inside a crowd is
+  still found. On the zara01 trace, joining glued two walking pairs into one track.
+- ``join`` (``crowd.newcomers_metric``, the metric variant, whose links come from
+  positions): it joins the kept group most of its mates hold.
 """
 from __future__ import annotations
 
@@ -68,12 +75,16 @@ class CrowdIndicator:
         if not crowded:
             return rows, [None] * len(rows), False, cif
         kept = [self._most_frequent(t, window) for t in ids]
+        held = Counter(k for k in kept if k is not None)  # people each kept group has this frame
         per_frame = {int(r): k for k, g in enumerate(rows) for r in g}
+        join_any = self._newcomers() == "join"
         for r, t in enumerate(ids):
             if kept[r] is None and r in per_frame:
                 mates = [kept[m] for m in rows[per_frame[r]] if kept[m] is not None]
-                # no history: join the mates' kept group, else a group of this frame's own
-                kept[r] = Counter(mates).most_common(1)[0][0] if mates else ("frame", per_frame[r])
+                label = Counter(mates).most_common(1)[0][0] if mates else None
+                # no history: join the mates' kept group ("join", or "apart" only where that
+                # group is one person here), else a group of this frame's own
+                kept[r] = label if label is not None and (join_any or held[label] < 2) else ("frame", per_frame[r])
         by_label: dict = {}
         for r, lab in enumerate(kept):
             if lab is not None:
@@ -81,6 +92,10 @@ class CrowdIndicator:
         out = sorted((np.array(v) for v in by_label.values() if len(v) >= 2), key=lambda g: int(g[0]))
         labels = [kept[int(g[0])] for g in out]
         return out, [lab if isinstance(lab, int) else None for lab in labels], True, cif
+
+    def _newcomers(self) -> str:
+        c = self.settings.crowd
+        return c.newcomers_metric if self.settings.method == "regroup-metric" else c.newcomers
 
     def record(self, track_ids: Sequence[int], group_track_of: dict) -> None:
         """This frame's group-track id of each person (``group_track_of``: person id ->

@@ -78,6 +78,13 @@ class CrowdSettings:
                              "excluded) the crowded mode votes over, in the fewest whole frames lasting "
                              "that long at the current rate (10 at 20 fps, 3 at 5 Hz, 2 at 2.5 Hz)",
                              min=0.0, source=PAPER_FRAMES.format("T = 10"))
+    newcomers: str = param("apart", "image-space detectors, crowded frame, a person with no group-track id "
+                           "in the window: 'apart' groups it only with this frame's mates that have none "
+                           "(or with a kept group that is one person here), 'join' puts it in the kept "
+                           "group most of its mates hold", choices=["apart", "join"], source="ours")
+    newcomers_metric: str = param("join", "the same for regroup-metric (its links come from positions, "
+                                  "not from the overlapping boxes that make a frame crowded)",
+                                  choices=["apart", "join"], source="ours")
 
 
 @dataclass
