@@ -135,9 +135,17 @@ def timeline_png(seq: str, p: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def _losses(r: dict) -> str:
+    """Missed detected frames by cause (eval.target_seq.loss_cause), in LOSS_CAUSES order."""
+    from edge_app.eval.target_seq import LOSS_CAUSES
+
+    return " / ".join(str(r.get("losses", {}).get(k, "-")) for k in LOSS_CAUSES)
+
+
 def table(results: dict) -> str:
     lines = ["| config | sequence | mean success | mean reid_success | wrong re-IDs | correct re-IDs | false-target "
-             "frames | median re-acq. (s) | min reid_success (>=100 frames) |", "|" + "---|" * 9]
+             "frames | median re-acq. (s) | min reid_success (>=100 frames) | missed frames: wrong track / coasting "
+             "/ no track / excluded / lost |", "|" + "---|" * 10]
     f = lambda v: "-" if v is None else (f"{v:.3f}" if isinstance(v, float) else str(v))  # noqa: E731
     for name, what, _ in CONFIGS:
         for seq in SEQS:
@@ -147,8 +155,30 @@ def table(results: dict) -> str:
             lines.append(f"| {name} | {seq} | {f(r['mean_success_rate'])} | {f(r['mean_reid_success_rate'])} | "
                          f"{r['wrong_reidentifications']} | {r['correct_reidentifications']} | "
                          f"{r['false_target_frames']} | {f(r['median_reacquire_s'])} | "
-                         f"{f(r['min_reid_success_rate_100'])} |")
+                         f"{f(r['min_reid_success_rate_100'])} | {_losses(r)} |")
     return "\n".join(lines)
+
+
+def identity_table(results: dict, name: str = "chosen") -> str:
+    """One row per identity of one configuration (the goal: none with >= 100 frames below 0.90)."""
+    lines = ["| sequence | gt id | visible | detected | success | reid_success | re-IDs correct / wrong | "
+             "returns (re-acquired after s) | missed: wrong / coast / no track / excl. / lost |", "|" + "---|" * 9]
+    f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+    for seq, r in results.get(name, {}).items():
+        for p in r["per_identity"]:
+            ret = ", ".join("never" if x["reacquired_s"] is None else f"{x['reacquired_s']:.1f}" for x in p["returns"])
+            lines.append(f"| {seq} | {p['id']} | {p['visible_frames']} | {p['detected_frames']} | "
+                         f"{f(p['success_rate'])} | {f(p['reid_success_rate'])} | {p['correct_reidentifications']} / "
+                         f"{p['wrong_reidentifications']} | {ret or '-'} | {_losses(p)} |")
+    return "\n".join(lines)
+
+
+def write_md(out: Path, results: dict) -> None:
+    what = "\n".join(f"- `{n}`: {w}" for n, w, _ in CONFIGS if n in results)
+    notes = RESULTS / "target-notes.md"
+    (out / "target.md").write_text("# Target re-ID on real video (bench/target.py)\n\n" + what + "\n\n"
+                                   + table(results) + "\n\n## Per identity (`chosen`)\n\n" + identity_table(results)
+                                   + "\n" + ("\n" + notes.read_text() if notes.is_file() else ""))
 
 
 def report(out: Path) -> int:
@@ -164,9 +194,7 @@ def report(out: Path) -> int:
                     q.pop("timeline", None)
                 results.setdefault(name, {})[seq] = fig
     (out / "target.json").write_text(json.dumps(results, indent=1) + "\n")
-    what = "\n".join(f"- `{n}`: {w}" for n, w, _ in CONFIGS if n in results)
-    (out / "target.md").write_text("# Target re-ID on real video (bench/target.py)\n\n" + what + "\n\n"
-                                   + table(results) + "\n")
+    write_md(out, results)
     print(table(results))
     return 0
 
@@ -216,7 +244,7 @@ def main() -> int:
                 q.pop("timeline", None)
             results.setdefault(name, {})[seq] = fig
             path.write_text(json.dumps(results, indent=1) + "\n")
-    (out / "target.md").write_text("# Target re-ID on real video (bench/target.py)\n\n" + table(results) + "\n")
+    write_md(out, results)
     print(table(results))
     return 0
 

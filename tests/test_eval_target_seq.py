@@ -86,3 +86,75 @@ def test_replay_on_tud_campus_gives_the_same_figures_twice(models_dir, tmp_path)
     for p in one["per_identity"]:
         assert p["selected_gt_frame"] is not None and p["visible_frames"] > 0
         assert 0.0 <= p["success_rate"] <= 1.0 and len(p["timeline"]) >= p["visible_frames"]
+
+
+def _perceived(frames: int, people: dict, emb: dict) -> list:
+    """Synthetic loop-frame perception: ``people[frame] = [(key, box), ...]``; descriptors
+    ``emb[key]`` and flat 8-channel feature maps (the replay's cache format)."""
+    out = []
+    for f in range(frames):
+        rows = people.get(f, [])
+        boxes = np.array([b for _, b in rows], np.float32).reshape(-1, 4)
+        n = len(rows)
+        kp = np.zeros((n, 17, 3), np.float32)
+        out.append({"frame": f, "shape": (480, 640, 3), "boxes": boxes, "scores": np.full(n, 0.9, np.float32),
+                    "keypoints": kp, "embeddings": np.array([emb[k] for k, _ in rows], np.float32).reshape(n, -1),
+                    "maps": np.stack([np.full((8, 4, 2), 1.0 + i, np.float32) for i in range(n)])
+                    if n else np.zeros((0, 8, 4, 2), np.float32)})
+    return out
+
+
+def test_a_person_is_selected_on_its_own_track_not_on_one_it_shares_with_someone_beside_it():
+    """Two people walking together (gt 1 close beside gt 2): while only gt 2 is detected its
+    track overlaps both gt boxes at IoU >= 0.5; gt 1 must not be selected on it (it would be
+    followed as gt 2 and its own track excluded), but on its own track once it has one."""
+    from edge_app.config import load_config
+    from edge_app.runtime.target_replay import replay_identity
+
+    a, b = [100, 100, 150, 250], [108, 100, 158, 250]          # IoU(a, b) = 0.72
+    gt, people = {}, {}
+    for f in range(30):
+        gt[f + 1] = {1: np.array(a, float), 2: np.array(b, float)}
+        people[f] = [("b", b)] + ([("a", a)] if f >= 8 else [])
+    rng = np.random.default_rng(0)
+    emb = {k: (v := rng.normal(size=16)) / np.linalg.norm(v) for k in "ab"}
+    cfg = load_config(None, {"tracking": {"tracker": "appearance"}})
+    outcomes, extra = replay_identity(_perceived(30, people, emb), gt, 1, 5.0, cfg)
+    _, extra2 = replay_identity(_perceived(30, people, emb), gt, 2, 5.0, cfg)
+    assert extra["selected_gt_frame"] > 9                        # not before gt 1 has its own track
+    assert extra["selected_track"] != extra2["selected_track"]
+    fig = score_identity(1, outcomes, gt, start_frame=extra["selected_gt_frame"])
+    assert fig["wrong_reidentifications"] == 0 and fig["reid_success_rate"] == 1.0
+
+
+def test_each_missed_frame_is_given_its_cause():
+    a, b = [0, 0, 50, 100], [300, 0, 350, 100]
+    gt = {f + 1: {1: np.array(a, float), 2: np.array(b, float)} for f in range(8)}
+    out = [_o(0, "tracking", 7, {7: a, 8: b}),
+           _o(1, "tracking", 7, {8: b}, dets=[a, b]),                 # own track missed: waits
+           _o(2, "lost", None, {8: b}, dets=[a, b]),                  # detected, no track on it yet
+           _o(3, "lost", None, {9: a, 8: b}),                         # a track on it, not re-identified
+           _o(4, "reidentified", 8, {9: a, 8: b}, reid=True),         # someone else
+           _o(5, "lost", None, {8: a}),                               # its track is an excluded one
+           _o(6, "lost", None, {8: b}, dets=[b]),                     # not detected: not a loss
+           _o(7, "tracking", 7, {7: a})]
+    out[5].excluded = frozenset({8})
+    fig = score_identity(1, out, gt)
+    assert fig["losses"] == {"wrong_track": 1, "coasting": 1, "no_track": 1, "excluded": 1, "lost": 1}
+    assert sum(fig["losses"].values()) == fig["detected_frames"] - round(fig["reid_success_rate"] * fig["detected_frames"])
+    assert summarise([fig, fig])["losses"]["lost"] == 2
+
+
+def test_a_track_that_was_someone_elses_is_not_selected_when_it_covers_the_person():
+    """gt 3 steps out in front of gt 4, whose track 53 then covers gt 3 best (PETS09-S2L1,
+    frame 530); selecting gt 3 waits for a track of its own."""
+    from edge_app.eval.target_seq import selection_track
+    from edge_app.types import Track
+
+    g3, g4 = np.array([364, 412, 435, 562.]), np.array([385, 389, 443, 531.])
+    t53 = Track(53, np.array([366, 410, 433, 560.]), 0.9, det_index=0)
+    assert selection_track({3: g3, 4: g4}, 3, [t53], {53: 4}) is None
+    assert selection_track({3: g3, 4: g4}, 3, [t53], {53: 3}) == 53
+    assert selection_track({3: g3, 4: g4}, 4, [t53], {53: 4}) is None      # one-to-one: 53 is gt 3's here
+    t58 = Track(58, np.array([317, 400, 379, 548.]), 0.9, det_index=1)
+    assert selection_track({3: np.array([317, 400, 379, 548.])}, 3, [t53, t58], {53: 4, 58: 3}) == 58

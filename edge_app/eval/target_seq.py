@@ -1,9 +1,9 @@
 """Per-identity target protocol on a MOT-layout sequence: schedule, ground truth, scoring.
 
 For each gt identity with enough visible frames the pipeline is run with that person
-selected at its first sighting (the first loop frame where a reported track overlaps
-its gt box at IoU >= 0.5); this module holds the pure parts: which video frames a 5 Hz
-loop takes, the visible gt rows, and the figures of one run (see :func:`score_identity`).
+selected at its first sighting (:func:`selection_track`); this module holds the pure
+parts: which video frames a 5 Hz loop takes, the visible gt rows, the selection, and the
+figures of one run (see :func:`score_identity`).
 
 Clock: video frame k (0-based) is gt frame k + 1 and is shown at t = k / frameRate
 (``seqinfo.ini``). The live loop takes the newest frame every 1 / rate_hz s
@@ -98,6 +98,20 @@ def match_boxes(boxes_a: dict, boxes_b: dict) -> dict:
     return {ka[r]: kb[c] for r, c in zip(rows, cols) if iou[r, c] >= MATCH_IOU}
 
 
+def selection_track(gt_frame: dict, pid: int, tracks, owners: dict) -> Optional[int]:
+    """The track to select person ``pid`` on in this frame, or None: the track that the
+    one-to-one match (Hungarian, IoU >= 0.5) of the frame's reported tracks to *all* its gt
+    people gives the person, and that was no one else's before. ``owners``: track id -> the
+    gt person it was first matched to (this frame included). Two people walking together:
+    a track that is someone else's can cover the person when it steps out in front; selected
+    on it, the run would follow the other person and exclude the person's own track."""
+    if pid not in gt_frame:
+        return None
+    seen = {t.id: np.asarray(t.box, np.float64) for t in tracks if t.det_index is not None}
+    tid = match_boxes(gt_frame, seen).get(pid)
+    return tid if tid is not None and owners.get(tid, pid) == pid else None
+
+
 @dataclass
 class FrameOutcome:
     """What one loop frame of one identity's run reported (the replay's record)."""
@@ -111,10 +125,31 @@ class FrameOutcome:
     detections: list                # this frame's detection boxes
     reidentified: bool = False      # a re-identification happened in this frame
     measured: bool = False
+    excluded: frozenset = frozenset()   # track ids on the exclusion list after this frame
 
 
 def _centre(b):
     return np.array([(b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0])
+
+
+LOSS_CAUSES = ("wrong_track", "coasting", "no_track", "excluded", "lost")
+
+
+def loss_cause(o: FrameOutcome, pid: int, g: dict) -> str:
+    """Why a frame where person ``pid`` was detected is a miss: ``no_track`` (no reported
+    track on the person: the tracker has not confirmed it), ``excluded`` (the person's track
+    is on the exclusion list), ``lost`` (its track is there, not excluded, and the target
+    is lost: not re-identified yet), ``coasting`` (the target's own track missed this frame
+    and the state waits, ``lost_after_s``), ``wrong_track`` (a target is reported on someone
+    else's or nobody's box), checked in this order."""
+    on_person = [tid for tid, gid in match_boxes(o.tracks, g).items() if gid == pid]
+    if o.target_id is not None and o.target_id in o.tracks:
+        return "wrong_track"
+    if o.target_id is not None:
+        return "coasting"
+    if not on_person:
+        return "no_track"
+    return "excluded" if on_person[0] in o.excluded else "lost"
 
 
 def score_identity(pid: int, outcomes: list, gt: dict, success_px: float = 50.0,
@@ -127,8 +162,10 @@ def score_identity(pid: int, outcomes: list, gt: dict, success_px: float = 50.0,
     detection matches the person (what the re-ID can be blamed for). A re-identification
     is correct when the new target's box matches this person. False-target frames: a
     target box is reported while the person is not visible. A return: the person visible
-    again after at least ``absence_s`` unseen; re-acquired at the first success after it."""
+    again after at least ``absence_s`` unseen; re-acquired at the first success after it.
+    ``losses``: why each detected-but-missed frame was missed (:func:`loss_cause`)."""
     visible = detected = hits = hits_detected = false_frames = 0
+    losses = dict.fromkeys(LOSS_CAUSES, 0)
     reids, timeline = [], []
     absent_since, returns, t_last_seen = None, [], None
     for o in outcomes:
@@ -149,6 +186,8 @@ def score_identity(pid: int, outcomes: list, gt: dict, success_px: float = 50.0,
             detected += det_seen
             hits += hit
             hits_detected += hit and det_seen
+            if det_seen and not hit:
+                losses[loss_cause(o, pid, g)] += 1
             if t_last_seen is not None and o.t - t_last_seen >= absence_s:
                 returns.append({"t": round(o.t, 3), "frame": o.frame + 1, "absent_s": round(o.t - t_last_seen, 3),
                                 "reacquired_s": None})
@@ -170,6 +209,7 @@ def score_identity(pid: int, outcomes: list, gt: dict, success_px: float = 50.0,
         "reid_success_rate": hits_detected / detected if detected else None,
         "reidentifications": reids, "correct_reidentifications": correct,
         "wrong_reidentifications": len(reids) - correct, "false_target_frames": false_frames,
+        "losses": losses,
         "returns": returns, "timeline_columns": ["gt_frame", "visible", "detected", "state", "score",
                                                  "reported_gt_id", "hit"],
         "timeline": timeline,
@@ -190,6 +230,7 @@ def summarise(per_id: list) -> dict:
         "wrong_reidentifications": sum(p["wrong_reidentifications"] for p in per_id),
         "correct_reidentifications": sum(p["correct_reidentifications"] for p in per_id),
         "false_target_frames": sum(p["false_target_frames"] for p in per_id),
+        "losses": {k: sum(p.get("losses", {}).get(k, 0) for p in per_id) for k in LOSS_CAUSES},
         "returns": sum(len(p["returns"]) for p in per_id), "returns_never_reacquired": never,
         "median_reacquire_s": float(np.median(reacq)) if reacq else None,
         "min_reid_success_rate_100": min((p["reid_success_rate"] for p in per_id

@@ -9,8 +9,9 @@ the scorer scores the frame's candidates; the result is applied at the next fram
 live result that took less than one loop period, 200 ms at 5 Hz; the bench measures
 re-ID of 10 candidates well below that).
 
-The target is selected at the person's first sighting: the first loop frame where a
-reported track overlaps its gt box at IoU >= 0.5 (the best such track).
+The target is selected at the person's first sighting: the first loop frame where the
+one-to-one match (Hungarian, IoU >= 0.5) of the reported tracks to the frame's gt people
+gives the person a track that was no one else's before (:func:`selection_track`).
 """
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from edge_app.eval.target_seq import FrameOutcome, match_boxes
+from edge_app.eval.target_seq import FrameOutcome, match_boxes, selection_track
 from edge_app.types import Detections, Frame
 
 
@@ -36,7 +37,7 @@ def replay_identity(perceived: list, gt: dict, pid: int, fps: float, cfg) -> tup
         cfg = replace(cfg, reid=replace(cfg.reid, selection=replace(cfg.reid.selection, mode="none")))
     tracker = make_tracker(cfg.tracking)
     reid = TargetReID(cfg, embedder=None, start=False)
-    outcomes, selected, who = [], None, {}
+    outcomes, selected, who, owners = [], None, {}, {}
     prev_reids = 0
     blank = None
     for p in perceived:
@@ -46,28 +47,26 @@ def replay_identity(perceived: list, gt: dict, pid: int, fps: float, cfg) -> tup
         frame = Frame(index=p["frame"], t=p["frame"] / fps, bgr=blank)
         det = _detections(p)
         tracks = tracker.update(det, frame)
-        if selected is None:
-            truth = gt.get(p["frame"] + 1, {}).get(pid)
-            seen = {t.id: np.asarray(t.box, np.float64) for t in tracks if t.det_index is not None}
-            if truth is not None and seen:
-                m = match_boxes({pid: truth}, seen)
-                if pid in m:
-                    reid._last_tracks = list(tracks)
-                    reid.select(m[pid])
-                    selected = (p["frame"] + 1, m[pid])
-        state = reid.update(frame, tracks, feature_maps=p["maps"], descriptors=p["embeddings"], boxes=p["boxes"])
-        reid.run_workers_once()
-        m = reid.machine
         g = gt.get(p["frame"] + 1, {})
         for tid, gid in match_boxes({t.id: np.asarray(t.box, np.float64) for t in tracks}, g).items():
             who[(frame.t, tid)] = gid
+            owners.setdefault(tid, gid)
+        if selected is None:
+            tid = selection_track(g, pid, tracks, owners)
+            if tid is not None:
+                reid._last_tracks = list(tracks)
+                reid.select(tid)
+                selected = (p["frame"] + 1, tid)
+        state = reid.update(frame, tracks, feature_maps=p["maps"], descriptors=p["embeddings"], boxes=p["boxes"])
+        reid.run_workers_once()
+        m = reid.machine
         reided = m.reidentifications > prev_reids
         prev_reids = m.reidentifications
         outcomes.append(FrameOutcome(
             frame=p["frame"], t=frame.t, state=state.state, target_id=state.id, score=state.score,
             tracks={t.id: np.asarray(t.box, np.float64) for t in tracks},
             detections=[np.asarray(b, np.float64) for b in p["boxes"]],
-            reidentified=reided, measured=state.measured))
+            reidentified=reided, measured=state.measured, excluded=frozenset(m.excluded)))
     st = reid.stats()
     extra = {"selected_gt_frame": None if selected is None else selected[0],
              "selected_track": None if selected is None else selected[1],
