@@ -8,7 +8,7 @@ The table in bench/results/scenes.md runs the detector at 960 (``--config
 config/profiles/detector-960.yaml``, models exported with the same ``--config``); the one in
 bench/results/scenes-640/ at the default 640.
 
-For each scene x camera, ``make_scene`` renders the scene (sprite bank built on first use,
+For each scene x camera, ``make_scene_files`` renders the scene (sprite bank built on first use,
 cached under export.cache_dir), then ``eval_scene`` runs the real pipeline (detector,
 tracker, groups, OCBP target re-ID, at the 5 Hz main-loop rate) once per tracker and scores
 it. Writes bench/results/scenes.{json,md} and one annotated frame per scene in
@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 from edge_app.config import load_config  # noqa: E402
 from edge_app.eval import scenes as sc  # noqa: E402
 from edge_app.runtime.entry import run_pipeline  # noqa: E402
-from edge_app.eval.sprites import load_or_build_bank  # noqa: E402
+from edge_app.cli_scenes import load_or_build_bank, make_scene_files  # noqa: E402
 from export.scene_assets import bank_assets, vtest_video  # noqa: E402
 from edge_app.inference.pose import PoseDetector  # noqa: E402
 from edge_app.tracking.mot_io import read_mot  # noqa: E402
@@ -446,8 +446,8 @@ def main(argv=None) -> int:
         for camera in args.cameras:
             d = work / f"{name}-{camera}"
             t0 = time.time()
-            info = sc.make_scene(str(DATA / "groups" / name), camera, args.seed, str(d), cfg, bank=bank,
-                                 vtest_video=vtest)
+            info = make_scene_files(str(DATA / "groups" / name), camera, args.seed, str(d), cfg, bank=bank,
+                                    vtest_video=vtest)
             make_s = time.time() - t0
             for tracker in args.trackers:
                 t0 = time.time()

@@ -168,8 +168,7 @@ def cmd_eval(args) -> int:
                 return 0
             videos = _mot_videos(args, cfg)
             if videos is None:
-                figures = eval_mot(args.seq, args.tracker or cfg.tracking.tracker, cfg.tracking, json_path=None,
-                                   fps=args.fps)
+                figures = eval_mot(args.seq, args.tracker or cfg.tracking.tracker, cfg.tracking, fps=args.fps)
                 table = format_mot_table(figures)
             else:
                 from edge_app.eval.mot_video import eval_mot_video, format_video_table
@@ -185,7 +184,7 @@ def cmd_eval(args) -> int:
     elif args.what == "groups":
         from edge_app.eval.groups import eval_groups, format_groups_table
 
-        figures = eval_groups(args.scene, args.method, args.camera, cfg, json_path=None)
+        figures = eval_groups(args.scene, args.method, args.camera, cfg)
         _print_json_or_table(figures, format_groups_table(figures), args.json, plot="groups")
     elif args.what == "target":
         from edge_app.eval.target import eval_ccf, eval_target_sequence, format_target_table
@@ -198,7 +197,7 @@ def cmd_eval(args) -> int:
             _print_json_or_table(figures, format_target_seq_table(figures), args.json)
             return 0
         if args.ccf:
-            figures = eval_ccf(args.ccf, cfg, cfg.export.models_dir, json_path=None)
+            figures = eval_ccf(args.ccf, cfg, cfg.export.models_dir)
         elif args.sequence:
             figures = eval_target_sequence(args.sequence, cfg, cfg.export.models_dir)
         else:
@@ -245,8 +244,9 @@ def _mot_videos(args, cfg):
 
 def cmd_scenes(args) -> int:
     cfg = _config(args)
-    from edge_app.eval.scenes import make_scene, scenes_settings
-    from edge_app.eval.sprites import bank_folder, load_or_build_bank
+    from edge_app.cli_scenes import load_or_build_bank, make_scene_files
+    from edge_app.eval.scenes import scenes_settings
+    from edge_app.eval.sprites import bank_folder
     from export.scene_assets import bank_assets, vtest_video  # fetches/exports on first use
 
     s = scenes_settings(cfg)
@@ -261,8 +261,8 @@ def cmd_scenes(args) -> int:
     ccf = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(args.from_dir))), "reid", "ccf")
     bank = load_or_build_bank(cfg, s, lambda: bank_assets(cfg, s, ccf))
     background = s.background_still if args.camera == "still" else s.background_following
-    info = make_scene(args.from_dir, args.camera, args.seed, args.out, cfg, bank=bank,
-                      vtest_video=vtest_video(cfg) if background == "vtest" else None)
+    info = make_scene_files(args.from_dir, args.camera, args.seed, args.out, cfg, bank=bank,
+                            vtest_video=vtest_video(cfg) if background == "vtest" else None)
     print(json.dumps(info, indent=2))
     return 0
 

@@ -208,7 +208,7 @@ def detector(cfg, models_dir):
 def rgbd_scene(tmp_path_factory, shared_data, cfg) -> Path:
     """A small made scene with depth, robot poses and people walking (zara01, following camera,
     320x240, 30 frames): what the robot-interface tests replay through the pipeline."""
-    from edge_app.eval import scenes as sc
+    from edge_app.cli_scenes import make_scene_files
     from edge_app.eval.scenes_settings import ScenesSettings
     from edge_app.eval.sprites import CROWD, SpriteBank, ccf_sprites
 
@@ -218,7 +218,7 @@ def rgbd_scene(tmp_path_factory, shared_data, cfg) -> Path:
     ccf_sprites(str(shared_data / "reid" / "ccf"), s, bank)
     bank.add("crowd-ccf", CROWD, bank.identities["ccf-neg-01"][:4])
     out = tmp_path_factory.mktemp("rgbd") / "zara01-following"
-    sc.make_scene(str(shared_data / "groups" / "zara01"), "following", 3, str(out), cfg, bank=bank, settings=s)
+    make_scene_files(str(shared_data / "groups" / "zara01"), "following", 3, str(out), cfg, bank=bank, settings=s)
     return out
 
 

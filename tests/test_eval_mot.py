@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from edge_app.eval.mot import eval_mot, format_mot_table
+from edge_app.eval.mot import eval_mot, format_mot_table, load_sequences, score_sequences
 from edge_app.tracking.mot_io import (MotFormatError, MotTable, detections_per_frame, read_mot,
                                       write_mot)
 from edge_app.tracking.settings import TrackingSettings
@@ -19,8 +19,7 @@ needs_data = pytest.mark.shared_data("mot15")
 
 @needs_data
 def test_reference_result_reproduces_motmetrics_and_trackeval(tmp_path):
-    out = tmp_path / "fig.json"
-    fig = eval_mot(SEQS, "file", TrackingSettings(), json_path=str(out))
+    fig = eval_mot(SEQS, "file", TrackingSettings())
     o = fig["OVERALL"]
     # motmetrics' own test_motchallenge_files, OVERALL
     expected = {"IDF1": 0.624296, "IDP": 0.799176, "IDR": 0.512211, "Rcll": 0.602640, "Prcn": 0.940268,
@@ -30,7 +29,7 @@ def test_reference_result_reproduces_motmetrics_and_trackeval(tmp_path):
     assert {k: o[k] for k in ("GT", "MT", "PT", "ML", "FP", "FN", "IDs", "FM")} == \
         {"GT": 18, "MT": 6, "PT": 10, "ML": 2, "FP": 58, "FN": 602, "IDs": 14, "FM": 13}
     assert round(o["HOTA"], 3) == 0.400  # mmtracking's TrackEval assertion
-    on_disk = json.loads(out.read_text())
+    on_disk = json.loads(json.dumps(fig))      # what the CLI writes (the library writes nothing)
     assert set(on_disk["per_sequence"]) == {"TUD-Campus", "TUD-Stadtmitte"}
     assert isinstance(on_disk["OVERALL"]["IDs"], int) and isinstance(on_disk["OVERALL"]["MOTA"], float)
     for key in ("MOTA", "MOTP_IoU_pct", "IDF1", "IDs", "FP", "FN", "MT", "ML", "Rcll", "Prcn", "HOTA"):
@@ -40,7 +39,9 @@ def test_reference_result_reproduces_motmetrics_and_trackeval(tmp_path):
 
 @needs_data
 def test_scoring_a_written_result_file_gives_the_same_figures(tmp_path):
-    direct = eval_mot(SEQS[:1], "bytetrack", TrackingSettings(), save_results_dir=str(tmp_path))
+    seqs = load_sequences(SEQS[:1], "bytetrack", TrackingSettings())
+    write_mot(str(tmp_path / "TUD-Campus.txt"), seqs[0].result)
+    direct = score_sequences(seqs)
     again = eval_mot(SEQS[:1], "file", TrackingSettings(),
                      result_files={"TUD-Campus": str(tmp_path / "TUD-Campus.txt")})
     for k in ("MOTA", "IDF1", "HOTA", "IDs", "FP", "FN"):

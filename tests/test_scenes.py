@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from edge_app.cli_scenes import load_or_build_bank, make_scene_files, save_bank
 from edge_app.eval import scenes as sc
 from edge_app.eval.scenes_settings import ScenesSettings
 from edge_app.eval.sim import CameraPose
@@ -157,11 +158,11 @@ def test_ccf_sprites_span_their_crops(shared_data, bank):
     assert all(sp.mask[-1].any() for sp in bank.identities["ccf-target"])
 
 
-def test_bank_of_an_older_version_is_rebuilt(tmp_path, cfg, monkeypatch):
+def test_bank_of_an_older_version_is_rebuilt(tmp_path, cfg):
     s = ScenesSettings()
     old = SpriteBank(sources=["ccf"])
     old.add("ccf-target", "target", [_solid_sprite(h=96)])
-    old.save(tmp_path)
+    save_bank(old, tmp_path)
     index = json.loads((tmp_path / "index.json").read_text())
     index["version"] = sprites_mod.BANK_VERSION - 1
     (tmp_path / "index.json").write_text(json.dumps(index))
@@ -173,14 +174,13 @@ def test_bank_of_an_older_version_is_rebuilt(tmp_path, cfg, monkeypatch):
         b.add("ccf-target", "target", [_solid_sprite(h=128)])
         return b
 
-    monkeypatch.setattr(sprites_mod, "build_bank", fake_build)
-    bank = sprites_mod.load_or_build_bank(cfg, s, lambda: sprites_mod.BankAssets("ccf-dir", "models"),
-                                          folder=tmp_path)
+    bank = load_or_build_bank(cfg, s, lambda: sprites_mod.BankAssets("ccf-dir", "models"),
+                              folder=tmp_path, build=fake_build)
     assert built == ["ccf-dir"] and bank.identities["ccf-target"][0].mask.shape[0] == 128
     assert sprites_mod.bank_version(tmp_path) == sprites_mod.BANK_VERSION
     # Same version: loaded from the cache, not rebuilt.
-    sprites_mod.load_or_build_bank(cfg, s, lambda: sprites_mod.BankAssets("ccf-dir", "models"),
-                                   folder=tmp_path)
+    load_or_build_bank(cfg, s, lambda: sprites_mod.BankAssets("ccf-dir", "models"),
+                       folder=tmp_path, build=fake_build)
     assert built == ["ccf-dir"]
 
 
@@ -293,7 +293,8 @@ def made(tmp_path_factory, shared_data, cfg, bank, small_settings):
     infos = {}
     for name, seed, camera in (("a", 3, "following"), ("b", 3, "following"), ("c", 4, "following"),
                                ("s", 3, "still")):
-        infos[name] = sc.make_scene(src, camera, seed, str(root / name), cfg, bank=bank, settings=small_settings)
+        infos[name] = make_scene_files(src, camera, seed, str(root / name), cfg, bank=bank,
+                                       settings=small_settings)
     return root, infos
 
 
@@ -370,8 +371,7 @@ def test_recording_replays_with_depth_and_intrinsics(made, cfg, small_settings):
 
 def test_bad_camera_and_bad_gt_rows_are_named(tmp_path, shared_data, cfg, bank, small_settings):
     with pytest.raises(ValueError, match="camera"):
-        sc.make_scene(str(shared_data / "groups" / "eth"), "drone", 0, str(tmp_path / "x"), cfg, bank=bank,
-                      settings=small_settings)
+        sc.make_scene(str(shared_data / "groups" / "eth"), "drone", 0, cfg, bank=bank, settings=small_settings)
     (tmp_path / "gt").mkdir()
     (tmp_path / "gt" / "target.txt").write_text("1,2,3,4,5\n2,1,2\n")
     with pytest.raises(ValueError, match=r"target\.txt:2"):

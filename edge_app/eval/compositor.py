@@ -4,7 +4,6 @@ synthetic depth from the same geometry."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Optional
 
 import cv2
@@ -148,13 +147,13 @@ def floor_background(pose: CameraPose, s: ScenesSettings, rays=None) -> tuple[np
     return np.clip(np.round(img), 0, 255).astype(np.uint8), depth
 
 
-def vtest_plate(vtest_video: str, s: ScenesSettings, folder: Path) -> np.ndarray:
-    """vtest.avi without its walkers: the per-pixel median of ``plate_frames`` frames (cached)."""
-    path = folder / f"vtest_plate_{s.image_width}x{s.image_height}.png"
-    if path.exists():
-        img = cv2.imread(str(path))
-        if img is not None:
-            return img
+def vtest_plate_name(s: ScenesSettings) -> str:
+    """The plate's file name in the bank folder (cached there by ``cli_scenes.cached_vtest_plate``)."""
+    return f"vtest_plate_{s.image_width}x{s.image_height}.png"
+
+
+def vtest_plate(vtest_video: str, s: ScenesSettings) -> np.ndarray:
+    """vtest.avi without its walkers: the per-pixel median of ``plate_frames`` frames."""
     cap = cv2.VideoCapture(str(vtest_video))
     n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
     want = set(np.linspace(0, max(n - 1, 0), s.plate_frames).round().astype(int).tolist())
@@ -170,7 +169,4 @@ def vtest_plate(vtest_video: str, s: ScenesSettings, folder: Path) -> np.ndarray
     if not frames:
         raise FileNotFoundError("vtest.avi: no frames read for the background plate")
     plate = np.median(np.stack(frames), axis=0).astype(np.uint8)
-    plate = cv2.resize(plate, (s.image_width, s.image_height), interpolation=cv2.INTER_AREA)
-    folder.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), plate)
-    return plate
+    return cv2.resize(plate, (s.image_width, s.image_height), interpolation=cv2.INTER_AREA)

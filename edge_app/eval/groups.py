@@ -12,7 +12,6 @@ reported as the REGROUP paper and the MOT devkit do, mean IoU of the matches in 
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import time
 from typing import Iterable, Optional, Sequence
@@ -221,8 +220,7 @@ def camera_scores(frames, settings, sim, tracker=None, mot: bool = True, boxes: 
 
 
 def eval_groups(scene_dir: str, method: str, camera: str, config: Config,
-                json_path: Optional[str] = None, max_frames: Optional[int] = None,
-                person_tracker: Optional[str] = None) -> dict:
+                max_frames: Optional[int] = None, person_tracker: Optional[str] = None) -> dict:
     """Score ``method`` on one ETH/UCY scene (``scene_dir`` holds obsmat.txt + groups.txt).
 
     ``camera``: ``still`` / ``moving`` run the virtual robot camera; person tracks carry
@@ -261,10 +259,6 @@ def eval_groups(scene_dir: str, method: str, camera: str, config: Config,
         frames = progress(VirtualCamera(scene, config.eval.sim, camera).frames(max_frames),
                           desc=f"eval groups {os.path.basename(os.path.normpath(scene_dir))}", unit="frame")
         figures.update(camera_scores(frames, settings, config.eval.sim, tracker))
-    if json_path:
-        os.makedirs(os.path.dirname(os.path.abspath(json_path)), exist_ok=True)
-        with open(json_path, "w") as fh:
-            json.dump(figures, fh, indent=2)
     return figures
 
 

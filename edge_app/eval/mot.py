@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import configparser
 import dataclasses
-import json
 import os
 from typing import Optional
 
@@ -29,7 +28,7 @@ import numpy as np
 
 from edge_app.tracking import make_tracker
 from edge_app.tracking.mot_io import (MotTable, detections_per_frame, keep_rows, read_gt, read_mot,
-                                      tracks_to_table, write_mot)
+                                      tracks_to_table)
 from edge_app.tracking.settings import TrackingSettings
 from edge_app.types import Frame
 
@@ -243,26 +242,17 @@ def score_sequences(seqs: list[Sequence]) -> dict:
 
 
 def eval_mot(seq_dirs: list[str], tracker: str, settings: TrackingSettings | None = None,
-             json_path: str | None = None, result_files: dict | None = None,
-             save_results_dir: str | None = None, fps: float | None = None) -> dict:
+             result_files: dict | None = None, fps: float | None = None) -> dict:
     """Track (or read results for) each MOT15 sequence folder and score it.
 
     ``tracker`` is a tracker name (``tracking.tracker`` choices) or ``"file"`` (score
     existing results, see the module doc). Ratios are fractions, counts integers.
-    ``json_path`` writes the figures; ``save_results_dir`` writes ``<name>.txt`` results;
-    ``fps`` is the frame rate of sequences without a ``seqinfo.ini``.
+    ``fps`` is the frame rate of sequences without a ``seqinfo.ini``. Nothing is written:
+    the caller writes the figures (and, from ``load_sequences``, the result tables).
     """
     settings = settings or TrackingSettings()
-    seqs = load_sequences(seq_dirs, tracker, settings, result_files, fps)
-    if save_results_dir:
-        for s in seqs:
-            write_mot(os.path.join(save_results_dir, f"{s.name}.txt"), s.result)
-    figures = score_sequences(seqs)
+    figures = score_sequences(load_sequences(seq_dirs, tracker, settings, result_files, fps))
     figures["tracker"] = tracker
-    if json_path:
-        os.makedirs(os.path.dirname(os.path.abspath(json_path)), exist_ok=True)
-        with open(json_path, "w") as fh:
-            json.dump(figures, fh, indent=2)
     return figures
 
 

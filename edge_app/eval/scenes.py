@@ -6,7 +6,8 @@ dresses everyone in a sprite of the bank (``edge_app.eval.sprites``: the target 
 ccf positives, the nearest people and the walkers that cross between camera and target wear
 the ccf look-alikes, a group may share one style), and paints each frame far to near onto
 a background (vtest.avi's empty plate or a floor cast from the camera pose), with synthetic
-depth from the same geometry. It writes, in OUT:
+depth from the same geometry. ``edge_app.cli_scenes.write_scene`` writes it, in OUT (this
+module writes nothing):
 
 - ``scene.mcap``: colour (JPEG) + depth (16-bit PNG, mm) + intrinsics per frame (FrameRecorder);
 - ``gt/persons.txt``: MOT15 rows ``frame,id,x,y,w,h,1,-1,-1,-1`` (1-based frames; people
@@ -26,14 +27,11 @@ rate (centre within ``eval.target_success_px``), losses, recoveries and re-ID de
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import zlib
-from pathlib import Path
 from typing import Optional
 
-import cv2
 import numpy as np
 
 from edge_app.eval.compositor import (  # noqa: F401  (the parts, re-exported: scenes' public names)
@@ -69,12 +67,15 @@ def _rng(seed: int, scene: str, camera: str):
     return np.random.default_rng([int(seed), zlib.crc32(scene.encode()), CAMERAS.index(camera)])
 
 
-def make_scene(from_dir: str, camera: str, seed: int, out: str, cfg, bank: SpriteBank,
-               settings: Optional[ScenesSettings] = None, vtest_video: Optional[str] = None) -> dict:
-    """Render one benchmark scene into ``out`` (see the module doc); returns scene.json's dict.
+def make_scene(from_dir: str, camera: str, seed: int, cfg, bank: SpriteBank,
+               settings: Optional[ScenesSettings] = None, plate: Optional[np.ndarray] = None) -> "SceneRender":
+    """Plan one benchmark scene (see the module doc); returns its :class:`SceneRender`, whose
+    frames are rendered as they are read. Nothing is written here: ``edge_app.cli_scenes``
+    writes the recording, the gt files and scene.json.
 
-    ``bank``: the sprite bank (``sprites.load_or_build_bank``); ``vtest_video``: the
-    vtest.avi path, needed when the camera's background is ``vtest``."""
+    ``bank``: the sprite bank (``cli_scenes.load_or_build_bank``); ``plate``: vtest.avi's
+    empty plate (``cli_scenes.cached_vtest_plate``), needed when the camera's background is
+    ``vtest``."""
     if camera not in CAMERAS:
         raise ValueError(f"camera: {camera!r} is not one of {list(CAMERAS)}")
     s = settings or scenes_settings(cfg)
@@ -83,18 +84,16 @@ def make_scene(from_dir: str, camera: str, seed: int, out: str, cfg, bank: Sprit
     rng = _rng(seed, scene.name, camera)
     trajs = trajectories(scene, cfg.eval.sim.annotation_interval_s)
     background_kind = s.background_still if camera == "still" else s.background_following
-    backdrop = _backdrop(cfg, s, camera, background_kind, vtest_video)
+    backdrop = _backdrop(s, camera, background_kind, plate)
     sim_settings = dataclasses.replace(cfg.eval.sim, image_width=s.image_width, image_height=s.image_height)
     plan, sprites = _choose_plan(scene, trajs, camera, s, rng, bank, backdrop, sim_settings)
-    out_dir = Path(out)
-    stats = _write_scene(out_dir, plan, sprites, bank, scene, backdrop, s)
     tgt_dist = float(np.hypot(*(plan.people[plan.target].at(plan.times[0])
                                 - [plan.poses[0].x, plan.poses[0].y])))
     info = {
         "scene": scene.name, "camera": camera, "seed": int(seed), "background": background_kind,
         "window": {"first_annotated_frame": int(scene.frame_numbers[0] + round(plan.t0 / cfg.eval.sim.annotation_interval_s) * scene.step),
                    "t0_s": round(plan.t0, 3), "frames": len(plan.times), "render_hz": s.render_hz},
-        "target_id": plan.target, "crossers": plan.crossers, **stats,
+        "target_id": plan.target, "crossers": plan.crossers,
         "sprites": {str(pid): sprites[pid] for pid in sorted(sprites)},
         "bank_sources": bank.sources, "intrinsics": intrinsics_of(s).to_dict(),
         "camera_start": {"x": round(plan.poses[0].x, 3), "y": round(plan.poses[0].y, 3),
@@ -103,19 +102,14 @@ def make_scene(from_dir: str, camera: str, seed: int, out: str, cfg, bank: Sprit
         "camera_mount": camera_mount(plan.poses[0]),
         "settings": dataclasses.asdict(s),
     }
-    (out_dir / SCENE_FILE).write_text(json.dumps(info, indent=1, sort_keys=True))
-    return info
+    return SceneRender(plan, sprites, bank, scene, backdrop, s, info)
 
 
-def _backdrop(cfg, s: ScenesSettings, camera: str, kind: str, vtest_video: Optional[str]):
+def _backdrop(s: ScenesSettings, camera: str, kind: str, plate: Optional[np.ndarray]):
     """``pose -> (background BGR, its depth)``: vtest.avi's plate, or a floor cast from the pose."""
-    plate = None
-    if kind == "vtest":
-        from edge_app.eval.sprites import bank_folder
-
-        if vtest_video is None:
-            raise ValueError(f"make_scene: the {camera} background is vtest: pass vtest_video (vtest.avi)")
-        plate = vtest_plate(vtest_video, s, bank_folder(cfg, s))
+    if kind == "vtest" and plate is None:
+        raise ValueError(f"make_scene: the {camera} background is vtest: pass plate (vtest.avi's empty plate)")
+    plate = plate if kind == "vtest" else None
     rays = camera_rays(s)
 
     def backdrop(pose):
@@ -157,49 +151,48 @@ def _choose_plan(scene, trajs, camera: str, s: ScenesSettings, rng, bank: Sprite
     return plan, sprites
 
 
-def _write_scene(out_dir: Path, plan, sprites: dict, bank: SpriteBank, scene, backdrop, s: ScenesSettings) -> dict:
-    """Render every frame of ``plan`` into the recording (and video) and the gt files;
-    returns the target's occlusion counts."""
-    from edge_app.sources.recording import FrameRecorder
+class SceneRender:
+    """A planned scene. ``frames()`` renders it frame by frame (colour, depth, intrinsics and
+    robot pose per :class:`Frame`) and collects its ground truth: after the last frame,
+    ``persons_rows`` (MOT15 rows), ``group_frames``, ``target_rows`` and ``info`` (scene.json,
+    with the target's occlusion counts) are complete."""
 
-    (out_dir / "gt").mkdir(parents=True, exist_ok=True)
-    intr = intrinsics_of(s)
-    person_rows, group_frames, target_rows = [], [], []
-    occluded_prev, occlusions, hidden_frames = False, 0, 0
-    video = None
-    if s.write_video:
-        video = cv2.VideoWriter(str(out_dir / VIDEO), cv2.VideoWriter_fourcc(*"mp4v"), s.render_hz,
-                                (s.image_width, s.image_height))
-    from edge_app.progress import progress
+    def __init__(self, plan, sprites: dict, bank: SpriteBank, scene, backdrop, s: ScenesSettings, info: dict):
+        self.plan, self.sprites, self.bank, self.scene, self.backdrop, self.settings = plan, sprites, bank, scene, backdrop, s
+        self.info = info
+        self.persons_rows: list = []
+        self.group_frames: list = []
+        self.target_rows: list = []
 
-    with FrameRecorder(out_dir / RECORDING, jpeg_quality=s.jpeg_quality) as rec:
-        for k in progress(range(len(plan.times)), desc=f"scene {out_dir.name}", unit="frame"):
-            bg, bgd = backdrop(plan.poses[k])
-            r = render_plan_frame(plan, k, sprites, bank, bg, bgd, s)
+    def __len__(self) -> int:
+        return len(self.plan.times)
+
+    def frames(self):
+        plan, s = self.plan, self.settings
+        intr = intrinsics_of(s)
+        self.persons_rows, self.group_frames, self.target_rows = [], [], []
+        occluded_prev, occlusions, hidden_frames = False, 0, 0
+        for k in range(len(plan.times)):
+            bg, bgd = self.backdrop(plan.poses[k])
+            r = render_plan_frame(plan, k, self.sprites, self.bank, bg, bgd, s)
             gt = ground_truth(r, s)
             f = k + 1
-            person_rows += [f"{f},{pid},{b[0]:.2f},{b[1]:.2f},{b[2] - b[0]:.2f},{b[3] - b[1]:.2f},1,-1,-1,-1"
-                            for pid, b in gt]
+            self.persons_rows += [f"{f},{pid},{b[0]:.2f},{b[1]:.2f},{b[2] - b[0]:.2f},{b[3] - b[1]:.2f},1,-1,-1,-1"
+                                  for pid, b in gt]
             ids = [pid for pid, _ in gt]
-            group_frames.append({"frame": f, "groups": [{"id": gi, "members": m} for gi, m in scene.true_groups(ids)]})
+            self.group_frames.append({"frame": f, "groups": [{"id": gi, "members": m}
+                                                             for gi, m in self.scene.true_groups(ids)]})
             tb = dict(gt).get(plan.target)
-            target_rows.append(f"{f}," if tb is None else
-                               f"{f},{tb[0]:.2f},{tb[1]:.2f},{tb[2] - tb[0]:.2f},{tb[3] - tb[1]:.2f}")
+            self.target_rows.append(f"{f}," if tb is None else
+                                    f"{f},{tb[0]:.2f},{tb[1]:.2f},{tb[2] - tb[0]:.2f},{tb[3] - tb[1]:.2f}")
             ti = next((i for i, p in enumerate(r.placed) if p.pid == plan.target), None)
             occluded = ti is not None and r.in_image[ti] >= s.min_visible and r.visible[ti] < s.min_visible
             occlusions += int(occluded and not occluded_prev)
             occluded_prev = occluded
             hidden_frames += int(tb is None)
-            rec.write(Frame(index=k, t=round(k / s.render_hz, 6), bgr=r.bgr, depth=r.depth, intrinsics=intr,
-                            robot_pose=robot_pose(plan.poses[k])))
-            if video is not None:
-                video.write(r.bgr)
-    if video is not None:
-        video.release()
-    (out_dir / GT_PERSONS).write_text("\n".join(person_rows) + ("\n" if person_rows else ""))
-    (out_dir / GT_GROUPS).write_text(json.dumps({"frames": group_frames}, sort_keys=True))
-    (out_dir / GT_TARGET).write_text("\n".join(target_rows) + "\n")
-    return {"target_occlusions": occlusions, "target_hidden_frames": hidden_frames}
+            self.info.update(target_occlusions=occlusions, target_hidden_frames=hidden_frames)
+            yield Frame(index=k, t=round(k / s.render_hz, 6), bgr=r.bgr, depth=r.depth, intrinsics=intr,
+                        robot_pose=robot_pose(plan.poses[k]))
 
 
 def robot_pose(pose: CameraPose) -> dict:

@@ -14,7 +14,8 @@ height: GrabCut alone lost the legs where trousers match the ground (p13: 96 of 
 the sprite, cut to that mask and scaled to ``person_height_m``, was a stretched, legless person.
 
 On disk (``<cache_dir>/<bank_dir>``): ``index.json`` plus one BGRA PNG per sprite (alpha =
-mask). ``load_or_build_bank`` builds it on first use; the bank is cached, never committed.
+mask), written by ``edge_app.cli_scenes`` (``load_or_build_bank`` builds it on first use; the
+bank is cached, never committed); this module only reads it.
 """
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Optional
 
 import cv2
 import numpy as np
@@ -71,19 +72,6 @@ class SpriteBank:
         if sprites:
             self.identities[name] = list(sprites)
             self.kinds[name] = kind
-
-    def save(self, folder: str | Path) -> None:
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        index = {"version": BANK_VERSION, "sources": self.sources, "identities": []}
-        for name in sorted(self.identities):
-            files = []
-            for k, sp in enumerate(self.identities[name]):
-                fname = f"{name}_{k:02d}.png"
-                cv2.imwrite(str(folder / fname), np.dstack([sp.bgr, sp.mask]))
-                files.append({"file": fname, "source": sp.source})
-            index["identities"].append({"name": name, "kind": self.kinds[name], "sprites": files})
-        (folder / "index.json").write_text(json.dumps(index, indent=1, sort_keys=True))
 
     @classmethod
     def load(cls, folder: str | Path) -> "SpriteBank":
@@ -384,17 +372,3 @@ def bank_version(folder: str | Path) -> Optional[int]:
 def bank_folder(cfg, s: ScenesSettings, include_vtest: bool = True) -> Path:
     name = s.bank_dir if include_vtest else f"{s.bank_dir}-small"
     return Path(os.path.expanduser(cfg.export.cache_dir)) / name
-
-
-def load_or_build_bank(cfg, s: ScenesSettings, assets: Callable[[], BankAssets], include_vtest: bool = True,
-                       folder: Optional[str | Path] = None, rebuild: bool = False) -> SpriteBank:
-    """The cached bank (built from ``assets()`` and saved on first use, or when ``rebuild``)."""
-    folder = Path(folder) if folder else bank_folder(cfg, s, include_vtest)
-    if not rebuild and bank_version(folder) == BANK_VERSION:
-        return SpriteBank.load(folder)
-    if bank_version(folder) is not None and not rebuild:
-        log.info("%s: sprite bank version %s, not %d: rebuilt", folder, bank_version(folder), BANK_VERSION)
-    bank = build_bank(cfg, s, assets())
-    bank.save(folder)
-    log.info("sprite bank: %d identities in %s", len(bank.identities), folder)
-    return SpriteBank.load(folder)  # what a later run loads (PNG round trip)

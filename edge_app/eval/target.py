@@ -10,11 +10,9 @@ body parts come from the box bands (edge_app.reid.parts); no pose detector is ru
 """
 from __future__ import annotations
 
-import json
 import re
 import time
 from pathlib import Path
-from typing import Optional
 
 import cv2
 import numpy as np
@@ -115,7 +113,7 @@ def ccf_protocol(features: dict, reid_settings) -> dict:
     }
 
 
-def eval_ccf(ccf_dir: str, cfg, models_dir, json_path: Optional[str] = None, embedder=None) -> dict:
+def eval_ccf(ccf_dir: str, cfg, models_dir, embedder=None) -> dict:
     """The ccf protocol end to end: crops -> re-ID CNN -> parts -> online OCBP -> figures."""
     if embedder is None:
         from edge_app.inference.embedder import Embedder
@@ -124,9 +122,6 @@ def eval_ccf(ccf_dir: str, cfg, models_dir, json_path: Optional[str] = None, emb
     features = ccf_part_features(load_ccf(ccf_dir), embedder, cfg.reid.parts)
     figures = ccf_protocol(features, cfg.reid)
     figures["ccf_dir"] = str(ccf_dir)
-    if json_path:
-        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(json_path).write_text(json.dumps(figures, indent=2) + "\n")
     return figures
 
 
