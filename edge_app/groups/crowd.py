@@ -74,17 +74,7 @@ class CrowdIndicator:
         rows = [np.asarray(g, dtype=int) for g in groups]
         if not crowded:
             return rows, [None] * len(rows), False, cif
-        kept = [self._most_frequent(t, window) for t in ids]
-        held = Counter(k for k in kept if k is not None)  # people each kept group has this frame
-        per_frame = {int(r): k for k, g in enumerate(rows) for r in g}
-        join_any = self._newcomers() == "join"
-        for r, t in enumerate(ids):
-            if kept[r] is None and r in per_frame:
-                mates = [kept[m] for m in rows[per_frame[r]] if kept[m] is not None]
-                label = Counter(mates).most_common(1)[0][0] if mates else None
-                # no history: join the mates' kept group ("join", or "apart" only where that
-                # group is one person here), else a group of this frame's own
-                kept[r] = label if label is not None and (join_any or held[label] < 2) else ("frame", per_frame[r])
+        kept = self._place_newcomers([self._most_frequent(t, window) for t in ids], rows)
         by_label: dict = {}
         for r, lab in enumerate(kept):
             if lab is not None:
@@ -93,9 +83,23 @@ class CrowdIndicator:
         labels = [kept[int(g[0])] for g in out]
         return out, [lab if isinstance(lab, int) else None for lab in labels], True, cif
 
-    def _newcomers(self) -> str:
+    def _place_newcomers(self, kept: list, rows: list) -> list:
+        """Labels for the people without a group-track id (``kept[r]`` None) that are in a
+        per-frame group: the kept group most of their mates hold ('join'; 'apart': only
+        where that group is one person in this frame), else a group of this frame's own."""
         c = self.settings.crowd
-        return c.newcomers_metric if self.settings.method == "regroup-metric" else c.newcomers
+        rule = c.newcomers_metric if self.settings.method == "regroup-metric" else c.newcomers
+        held = Counter(k for k in kept if k is not None)  # people each kept group has here
+        per_frame = {int(r): k for k, g in enumerate(rows) for r in g}
+        out = list(kept)
+        for r, label in enumerate(kept):
+            if label is not None or r not in per_frame:
+                continue
+            mates = Counter(kept[m] for m in rows[per_frame[r]] if kept[m] is not None)
+            join = mates.most_common(1)[0][0] if mates else None
+            usable = join is not None and (rule == "join" or held[join] < 2)
+            out[r] = join if usable else ("frame", per_frame[r])
+        return out
 
     def record(self, track_ids: Sequence[int], group_track_of: dict) -> None:
         """This frame's group-track id of each person (``group_track_of``: person id ->
