@@ -399,8 +399,8 @@ def render_markdown(r: dict) -> str:
               "eta never reached.", "",
               "| scene | camera | person tracks | MOTA before | MOTA crowd fix only | MOTA newcomers join | "
               "MOTA crowd off | MOTA after | after - before | FP before / after | FN before / after | "
-              "IDsw before / after | F1 before | F1 after |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+              "IDsw before / after | IDF1 before / after | F1 before | F1 after |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for key, b in r["before"]["rows"].items():
             scene, cam, pt = key.split("/")
             label = "REGROUP" if pt == "true ids" else "REGROUP on SORT person tracks"
@@ -412,7 +412,8 @@ def render_markdown(r: dict) -> str:
             L.append(f"| {scene} | {cam} | {pt} | {b['mot']['MOTA']:.3f} | "
                      + " | ".join(_fmt(v["MOTA"]) if v else "-" for v in alt.values())
                      + f" | {a['MOTA']:.3f} | {a['MOTA'] - b['mot']['MOTA']:+.3f} | {b['mot']['FP']} / {a['FP']} | "
-                     f"{b['mot']['FN']} / {a['FN']} | {b['mot']['IDs']} / {a['IDsw']} | {b['f1_23']:.3f} | {a['F1']:.3f} |")
+                     f"{b['mot']['FN']} / {a['FN']} | {b['mot']['IDs']} / {a['IDsw']} | {b['mot']['IDF1']:.3f} / "
+                     f"{_fmt(a['IDF1'])} | {b['f1_23']:.3f} | {a['F1']:.3f} |")
     L += ["", "## Fig. 5: group-box precision and recall vs IoU (pooled over the scenes)", "",
           "![still](groups_fig5_still.png)", "", "![moving](groups_fig5_moving.png)", ""]
     for cam, curves in r["fig5"].items():
