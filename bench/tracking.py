@@ -200,9 +200,10 @@ def load_sequences(names=SEQUENCES, step: int = 1) -> list[tuple]:
     return out
 
 
-def tracker_factories(frame_rate: float, with_reference: bool = True):
-    """``({name: make_tracker}, boxmot version or None)`` for trackers fed frames at ``frame_rate``."""
-    made = {name: (lambda n=name: OurTracker(n, frame_rate)) for name in OURS}
+def tracker_factories(frame_rate: float, with_reference: bool = True, settings: TrackingSettings | None = None):
+    """``({name: make_tracker}, boxmot version or None)`` for trackers fed frames at ``frame_rate``;
+    ours configured from ``settings`` (default: the library defaults)."""
+    made = {name: (lambda n=name: OurTracker(n, frame_rate, settings)) for name in OURS}
     ref = _sort_reference() if with_reference else None
     if ref is not None:
         made[SORT_REF] = lambda m=ref: SortReference(m)

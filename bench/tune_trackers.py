@@ -40,6 +40,11 @@ GRIDS = {
     # grid 2 (run after grid 1): bytetrack's first-stage threshold beside its start threshold
     "2": {"bytetrack": {"high_threshold": [0.6, 0.7], "new_track_threshold": [0.7, 0.8, 0.9]},
           "depth_sort": {"min_hits_s": [0.12, 0.25], "max_age_s": [1.0, 2.0]}},
+    # grid 3: bytetrack's thresholds as quantiles of the scores seen (a rule free of the detector's
+    # score scale, so that one setting can hold for det.txt and our detector); the default
+    # (absolute thresholds) is added to the points
+    "3": {"bytetrack": {"threshold_scale": ["quantile"], "high_quantile": [0.02, 0.05, 0.1],
+                        "new_track_quantile": [0.1, 0.2, 0.3, 0.4, 0.5]}},
 }
 SECTION = {"bytetrack": "bytetrack", "depth_sort": "depth_sort"}
 
@@ -87,8 +92,10 @@ def main():
     for tracker, grid in GRIDS[grid_name].items():
         keys = list(grid)
         points = [dict(zip(keys, v)) for v in itertools.product(*grid.values())]
-        res = [run_point(tracker, p, sequences) for p in points]
         default = {k: getattr(getattr(TrackingSettings(), SECTION[tracker]), k) for k in keys}
+        if default not in points:
+            points.insert(0, default)
+        res = [run_point(tracker, p, sequences) for p in points]
         d_idx = points.index(default)
         folds, held = {}, {}
         for h in names:

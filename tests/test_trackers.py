@@ -462,11 +462,18 @@ PERTURB = {
     "bytetrack": {"high_threshold": 0.8, "low_threshold": 0.4, "new_track_threshold": 0.9,
                   "first_iou_threshold": 0.6, "second_iou_threshold": 0.95, "unconfirmed_iou_threshold": 0.7,
                   "fuse_score": False, "max_lost_s": 0.4, "std_weight_position": 0.2,
+                  "threshold_scale": "quantile", "high_quantile": 0.5, "new_track_quantile": 0.8,
+                  "quantile_min_count": 400,
                   "std_weight_velocity": 0.1, "frame_period_s": 0.04},
     "appearance": {"max_age_s": 0.4, "frame_period_s": 1.0, "n_init": 1, "max_cosine_distance": 0.05, "gate_probability": 0.9999,
                    "max_iou_distance": 0.3, "gallery_budget": 1, "std_weight_position": 0.2,
                    "std_weight_velocity": 0.1},
 }
+
+
+# Keys that act only in a mode: perturbed (and compared) with that mode on.
+MODE_OF = {"bytetrack": {k: {"threshold_scale": "quantile"}
+                         for k in ("high_quantile", "new_track_quantile", "quantile_min_count")}}
 
 
 def test_every_config_key_changes_behaviour(name):
@@ -475,7 +482,12 @@ def test_every_config_key_changes_behaviour(name):
     assert keys == set(PERTURB[name]), "a key without a behaviour test (or a stale one)"
     base = signature(settings_for(name))
     assert sum(len(x) for x in base) > 50
-    unchanged = [k for k, v in PERTURB[name].items() if signature(settings_for(name, **{k: v})) == base]
+    unchanged = []
+    for k, v in PERTURB[name].items():
+        mode = MODE_OF.get(name, {}).get(k, {})
+        ref = signature(settings_for(name, **mode)) if mode else base
+        if signature(settings_for(name, **mode, **{k: v})) == ref:
+            unchanged.append(k)
     assert unchanged == []
     thin = dataclasses.replace(settings_for(name), min_box_px=5.0)
     assert signature(thin) != base and "frame 0" in signature(thin)[-1]
@@ -534,3 +546,40 @@ def test_appearance_a_max_is_seconds_of_the_frame_clock():
         for k in range(5 + gone, 10 + gone):
             after |= {t.id for t in tr.update(dets(k, [box(300, 240)], emb=e), clock(k))}
         assert before and after and not (before & after), fps
+
+
+def test_score_quantiles_are_the_quantiles_of_the_scores_seen():
+    from edge_app.tracking.score_scale import ScoreQuantiles
+    q = ScoreQuantiles()
+    assert q.quantile(0.5) == 0.0 and q.threshold(0.3, 0.7, min_count=1) == 0.7   # nothing seen: fallback
+    q.add(np.array([0.95, 0.5, 0.99, 0.97]))
+    q.add(np.array([0.96]))
+    assert q.count == 5
+    assert q.quantile(0.0) == 0.5 and q.quantile(0.2) == 0.95 and q.quantile(0.5) == 0.96
+    assert q.quantile(1.0) == 0.99
+    assert q.threshold(0.2, 0.7, min_count=6) == 0.7 and q.threshold(0.2, 0.7, min_count=5) == 0.95
+    q.reset()
+    assert q.count == 0
+
+
+def test_bytetrack_quantile_thresholds_do_not_depend_on_the_score_scale():
+    """The same scene with the scores above the low threshold (0.1) squeezed into [0.1, 0.55]
+    (another detector's scale, same ranking): absolute thresholds start no track at all,
+    quantile thresholds give the same tracks (score fusion off: it multiplies by the score)."""
+    frames = rich_scene(seed=3)
+
+    def squeeze(v):
+        return np.where(v >= 0.1, 0.1 + 0.5 * (v - 0.1), v).astype(np.float32)
+
+    squeezed = [dataclasses.replace(d, scores=squeeze(d.scores)) for d in frames]
+
+    def run(s, seq):
+        tr = make_tracker(s)
+        return [[(t.id, t.det_index) for t in tr.update(d)] for d in seq]
+
+    absolute = settings_for("bytetrack", fuse_score=False)
+    assert sum(map(len, run(absolute, frames))) > 50
+    assert sum(map(len, run(absolute, squeezed))) == 0
+    quantile = settings_for("bytetrack", fuse_score=False, threshold_scale="quantile", quantile_min_count=1)
+    assert run(quantile, squeezed) == run(quantile, frames)
+    assert sum(map(len, run(quantile, frames))) > 50

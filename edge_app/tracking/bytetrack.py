@@ -29,6 +29,7 @@ from edge_app.tracking.assignment import iou_matrix
 from edge_app.tracking.boxes import xyah_to_xyxy, xyxy_to_xyah
 from edge_app.tracking.engine import FrameContext, Rule, Stage, TrackerEngine
 from edge_app.tracking.frame_clock import frames_in
+from edge_app.tracking.score_scale import ScoreQuantiles
 from edge_app.tracking.settings import ByteTrackSettings
 from edge_app.tracking.track_store import TrackRecord, TrackState, make_track
 from edge_app.tracking.xyah_filter import XyahFilter
@@ -39,6 +40,8 @@ from edge_app.types import Track
 class ByteFrame(FrameContext):
     scores: np.ndarray = None
     predicted: np.ndarray = None   # [M, 4] predicted track boxes
+    high: float = 0.0              # this frame's first-association threshold (score)
+    new_track: float = 0.0         # this frame's track-start threshold (score)
 
 
 class ByteTracker(TrackerEngine):
@@ -54,9 +57,19 @@ class ByteTracker(TrackerEngine):
         self.filter = XyahFilter(self.settings.std_weight_position, self.settings.std_weight_velocity)
         super().__init__(self.settings.frame_period_s, min_box_px)
 
+    def reset(self):
+        super().reset()
+        self._scale = ScoreQuantiles()
+
     def _context(self, detections, boxes, dt) -> ByteFrame:
-        return ByteFrame(detections, boxes, dt, self._frame_count,
-                         scores=np.asarray(detections.scores, dtype=np.float64))
+        s = self.settings
+        scores = np.asarray(detections.scores, dtype=np.float64)
+        high, new = s.high_threshold, s.new_track_threshold
+        if s.threshold_scale == "quantile":
+            self._scale.add(scores)
+            high = self._scale.threshold(s.high_quantile, high, s.quantile_min_count)
+            new = self._scale.threshold(s.new_track_quantile, new, s.quantile_min_count)
+        return ByteFrame(detections, boxes, dt, self._frame_count, scores=scores, high=high, new_track=new)
 
     def _predict(self, ctx: ByteFrame):
         st = self._store
@@ -69,7 +82,7 @@ class ByteTracker(TrackerEngine):
         ctx.predicted = xyah_to_xyxy(self._store.mean[:, :4])
         confirmed = np.array([r.confirmed for r in self._store.records], dtype=bool)
         tracked = np.array([r.state is TrackState.CONFIRMED for r in self._store.records], dtype=bool)
-        high = ctx.scores >= s.high_threshold
+        high = ctx.scores >= ctx.high
         low = (ctx.scores >= s.low_threshold) & ~high
 
         def iou_cost(fuse: bool):
@@ -96,9 +109,8 @@ class ByteTracker(TrackerEngine):
         return frames_in(self.settings.max_lost_s, ctx.dt)
 
     def _birth_rows(self, ctx: ByteFrame, unmatched: np.ndarray) -> np.ndarray:
-        s = self.settings
-        high = unmatched[ctx.scores[unmatched] >= s.high_threshold]
-        return high[ctx.scores[high] >= s.new_track_threshold]
+        high = unmatched[ctx.scores[unmatched] >= ctx.high]
+        return high[ctx.scores[high] >= ctx.new_track]
 
     def _initiate(self, ctx: ByteFrame, rows: np.ndarray):
         return self.filter.initiate(xyxy_to_xyah(ctx.boxes[rows]))

@@ -35,6 +35,18 @@ class ByteTrackSettings:
                                         min=0.0, max=1.0, source="ByteTrack code (0.5 on 1-IoU)")
     unconfirmed_iou_threshold: float = param(0.3, "minimum IoU matching a one-frame-old track",
                                              min=0.0, max=1.0, source="ByteTrack code (0.7 on 1-IoU)")
+    threshold_scale: str = param("absolute", "absolute: high/new-track thresholds are scores; quantile: they "
+                                 "are quantiles of the scores seen since reset (high_quantile, "
+                                 "new_track_quantile), so one setting holds for detectors whose scores lie "
+                                 "on different scales", choices=["absolute", "quantile"], source="ours")
+    high_quantile: float = param(0.05, "quantile mode: detections at or above this quantile of the scores "
+                                 "seen enter the first association", min=0.0, max=1.0,
+                                 source="ours (leave-one-sequence-out, nine MOT15 det.txt)")
+    new_track_quantile: float = param(0.3, "quantile mode: an unmatched detection starts a track at or above "
+                                      "this quantile of the scores seen", min=0.0, max=1.0,
+                                      source="ours (leave-one-sequence-out, nine MOT15 det.txt)")
+    quantile_min_count: int = param(50, "quantile mode: scores to see before quantiles replace the absolute "
+                                    "thresholds", min=1, source="ours")
     fuse_score: bool = param(True, "first association uses IoU x detection score",
                              source="ByteTrack code (MOT17 setting)")
     max_lost_s: float = param(1.0, "seconds a lost track is kept for re-association (whole frames: "
