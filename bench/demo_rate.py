@@ -42,14 +42,17 @@ PROFILE = ROOT / "config" / "profiles" / "vtest-demo.yaml"
 
 # name -> (what it is, overrides on top of the demo profile, save the video)
 VARIANTS = {
-    "demo": ("make demo as it is (the profile, VP8 video)", {}, True),
-    "demo-no-video": ("the same without the annotated video", {}, False),
-    "nospin": ("ONNX Runtime pool threads do not spin", {"inference": {"allow_spinning": False}}, True),
-    "nice": ("writers and re-ID workers 10 nicer than the loop", {"runtime": {"background_nice": 10}}, True),
-    "nospin-nice": ("both", {"inference": {"allow_spinning": False}, "runtime": {"background_nice": 10}}, True),
-    "det1": ("detector 1 thread", {"detector": {"intra_op_threads": 1}}, True),
-    "video-half": ("the video at half size (384x288 VP8)", {"outputs": {"video_scale": 0.5}}, True),
-    "mjpg": ("MJPG .avi instead of VP8 WebM", {"outputs": {"video_codec": "mjpg"}}, True),
+    "demo": ("make demo as it is: the profile (ONNX Runtime threads do not spin, the video encoder "
+             "and re-ID workers run 10 nicer than the loop), VP8 video", {}, True),
+    "demo-untuned": ("the profile with both tuning keys at the library defaults (spinning, one "
+                     "priority): make demo before this change",
+                     {"inference": {"allow_spinning": True}, "runtime": {"background_nice": 0}}, True),
+    "demo-no-nice": ("spinning off, background threads at the loop's priority",
+                     {"runtime": {"background_nice": 0}}, True),
+    "demo-det1": ("the detector's sessions on 1 thread (the embedder keeps 2)",
+                  {"detector": {"intra_op_threads": 1}}, True),
+    "demo-video-half": ("the video at half size (384x288 VP8)", {"outputs": {"video_scale": 0.5}}, True),
+    "demo-no-video": ("the profile without the annotated video", {}, False),
 }
 
 
@@ -251,6 +254,19 @@ CPU time per frame by thread (ms) and the loop thread's own CPU per stage (p50 /
 """
 
 
+def write(a, runs: list, started: str) -> None:
+    from edge_app.runtime.host import host_info
+
+    h = host_info()
+    cmdline = "python bench/demo_rate.py" + "".join(f" {x}" for x in sys.argv[1:])
+    doc = {"command": cmdline, "started_utc": started, "host": f"{h['cpu']} x{h['cpu_count']}",
+           "frames_label": f"{a.max_frames} frames" if a.max_frames else "all frames", "runs": runs}
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "demo_rate.json").write_text(json.dumps(doc, indent=1))
+    (out / "demo_rate.md").write_text(render_md(doc))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
@@ -288,17 +304,8 @@ def main() -> int:
             print(f"[demo_rate] {name}: {res['achieved_hz']:.3f} Hz, {res['deadline_misses']} / {res['frames']} "
                   f"misses, {res['process_cpu_ms_per_frame']} ms CPU / frame", flush=True)
         runs.append(res)
-    from edge_app.runtime.host import host_info
-
-    h = host_info()
-    cmdline = "python bench/demo_rate.py" + "".join(f" {x}" for x in sys.argv[1:])
-    doc = {"command": cmdline, "started_utc": started, "host": f"{h['cpu']} x{h['cpu_count']}",
-           "frames_label": f"{a.max_frames} frames" if a.max_frames else "all frames", "runs": runs}
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "demo_rate.json").write_text(json.dumps(doc, indent=1))
-    (out / "demo_rate.md").write_text(render_md(doc))
-    print(render_md(doc))
+        write(a, runs, started)   # after each variant: a cut-short invocation keeps what it measured
+    print(render_md(json.loads((Path(a.out) / "demo_rate.json").read_text())))
     return 0 if all("error" not in r for r in runs) else 1
 
 

@@ -55,6 +55,9 @@ SETTINGS = {
     "640 + band 1.25x": ("m640", {"imgsz": 640, "band": BAND_125}),
     "640 + band 1.25x, int8": ("m640", {"imgsz": 640, "cpu_precision": "int8", "band": BAND_125}),
     "640 + band 1.0x, int8": ("m640b100", {"imgsz": 640, "cpu_precision": "int8", "band": BAND_100}),
+    # the same band graph, placed from the full pass's own people (no gt, no fixed rows)
+    "640 + band auto, int8": ("m640", {"imgsz": 640, "cpu_precision": "int8",
+                                       "band": dict(BAND_125, placement="auto")}),
 }
 THRESHOLDS = {"0.25": 0.25, "0.1": 0.1, "0.6": 0.6}
 FLOOR = 0.05   # detections kept for the precision/recall curve
@@ -65,40 +68,64 @@ def cfg_for(folder: str, detector: dict, models_root: Path):
                                   "export": {"models_dir": str(models_root / folder)}})
 
 
-def prepare(models_root: Path) -> None:
+def prepare(models_root: Path, names: list) -> None:
+    """Export (or check: the export step's cache) the models folders the chosen settings use."""
     from export.run import run_export
 
     for folder, det in EXPORTS.items():
+        if folder not in {SETTINGS[n][0] for n in names}:
+            continue
         cfg = load_config(overrides={"detector": det, "export": {"models_dir": str(models_root / folder)}})
         run_export(cfg, only=["detector"])
 
 
-def frames_of(path: str, step: int) -> list:
+def frames_of(path: str, step: int):
+    """``(MOT frame number, image, scored)`` for every frame (1-based numbers); every
+    ``step``-th is scored."""
     import cv2
 
     cap = cv2.VideoCapture(str(path))
-    out, i = [], 0
+    i = 0
     while True:
         ok, img = cap.read()
         if not ok:
             break
-        if i % step == 0:
-            out.append((i + 1, img))   # MOT frame numbers are 1-based
+        yield i + 1, img, i % step == 0
         i += 1
     cap.release()
-    return out
+
+
+def is_auto(det) -> bool:
+    return getattr(det, "auto_band", None) is not None
 
 
 def run(settings: dict, sequences: dict) -> dict:
-    """{setting: {seq: {"dets": {frame: Detections}, "ms": [..]}}}, settings interleaved per frame."""
+    """{setting: {seq: {"dets": {frame: Detections}, "ms": [..], "band": ..}}}, settings
+    interleaved per frame. A setting with an auto band sees every frame in order (its
+    placement is learnt from them, as in the loop); the others only the scored ones; costs
+    are those of the scored frames."""
+    from edge_app.inference.band_placement import AutoBand
+
     out = {name: {seq: {"dets": {}, "ms": []} for seq in sequences} for name in settings}
-    for seq, frames in sequences.items():
-        for f, img in frames:
+    for seq, (path, step) in sequences.items():
+        for det in settings.values():
+            if is_auto(det):
+                det.auto_band = AutoBand(det.settings.band)    # a new camera: placed afresh
+        for f, img, scored in frames_of(path, step):
             for name, det in settings.items():
+                if not scored and not is_auto(det):
+                    continue
                 t0 = time.perf_counter()
                 d = det.detect(img, f)
-                out[name][seq]["ms"].append((time.perf_counter() - t0) * 1e3)
-                out[name][seq]["dets"][f] = d
+                if scored:
+                    out[name][seq]["ms"].append((time.perf_counter() - t0) * 1e3)
+                    out[name][seq]["dets"][f] = d
+        for name, det in settings.items():
+            if is_auto(det):
+                a = det.auto_band
+                out[name][seq]["band"] = {"rows": None if a.current is None else [round(v, 3) for v in a.current],
+                                          "why": a.why, "placements": a.placements,
+                                          "warmup_frames": a.settings.auto_warmup_frames}
     return out
 
 
@@ -157,15 +184,15 @@ def main() -> None:
              Path(args.out) / "detector_recall.png")
         return
     root = Path(args.models_root)
-    prepare(root)
     names = args.only or list(SETTINGS)
+    prepare(root, names)
     settings = {}
     for n in names:
         cfg = cfg_for(*SETTINGS[n], root)
         settings[n] = PoseDetector(cfg.export.models_dir, cfg.detector, cfg.inference)
     base = load_config()
-    seqs = {"PETS09-S2L1": frames_of(vtest_path(base.export.cache_dir), args.pets_step),
-            "TUD-Campus": frames_of(str(DATA / "TUD-Campus" / "TUD-Campus.mp4"), args.tud_step)}
+    seqs = {"PETS09-S2L1": (vtest_path(base.export.cache_dir), args.pets_step),
+            "TUD-Campus": (str(DATA / "TUD-Campus" / "TUD-Campus.mp4"), args.tud_step)}
     load_before = os.getloadavg()
     t0 = time.time()
     res = run(settings, seqs)
@@ -174,11 +201,20 @@ def main() -> None:
     for n in names:
         ms = np.concatenate([res[n][s]["ms"] for s in seqs])
         row = {"detect_p50_ms": round(float(np.median(ms)), 1), "detect_p95_ms": round(float(np.percentile(ms, 95)), 1)}
-        for s, frames in seqs.items():
-            gt = read_gt(str(DATA / s / "gt" / "gt.txt"))
-            gt = keep_rows(gt, np.isin(gt.frames, [f for f, _ in frames]))
-            row[s] = {k: (round(v, 3) if isinstance(v, float) else v) for k, v in figures(gt, res[n][s]["dets"]).items()}
-            row[s]["frames"] = len(frames)
+        for s in seqs:
+            dets = res[n][s]["dets"]
+            gt_all = read_gt(str(DATA / s / "gt" / "gt.txt"))
+            gt = keep_rows(gt_all, np.isin(gt_all.frames, list(dets)))
+            row[s] = {k: (round(v, 3) if isinstance(v, float) else v) for k, v in figures(gt, dets).items()}
+            row[s]["frames"] = len(dets)
+            if "band" in res[n][s]:
+                band = res[n][s]["band"]
+                later = {f: d for f, d in dets.items() if f > band["warmup_frames"]}
+                gl = keep_rows(gt_all, np.isin(gt_all.frames, list(later)))
+                fl = figures(gl, later)
+                band["after_warmup"] = {"frames": len(later), "Rcll@0.25": round(fl["Rcll@0.25"], 3),
+                                        "Prcn@0.25": round(fl["Prcn@0.25"], 3)}
+                row[s]["auto_band"] = band
         rows[n] = row
     ref = rows[names[0]]["detect_p50_ms"]
     for r in rows.values():
@@ -192,6 +228,7 @@ def main() -> None:
               "settings": rows}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    seqs = {s: [(f, None) for f in res[names[0]][s]["dets"]] for s in seqs}   # the scored frames
     (out / "detector_recall.json").write_text(json.dumps(result, indent=2) + "\n")
     (out / "detector_recall.md").write_text(report(result, seqs) + "\n")
     plot(rows, out / "detector_recall.png")
@@ -217,6 +254,16 @@ def report(result: dict, seqs: dict) -> str:
                      f"{p['Rcll@0.25']} / {p['Prcn@0.25']} | {p['Rcll@0.1']} / {p['Prcn@0.1']} | "
                      f"{p['Rcll@0.6']} / {p['Prcn@0.6']} | {p['AP50']} | {t['Rcll@P90']} ({t['score@P90']}) | "
                      f"{t['Rcll@0.25']} / {t['Prcn@0.25']} | {t['Rcll@0.1']} / {t['Prcn@0.1']} | {t['AP50']} |")
+    autos = [(n, s, r[s]["auto_band"]) for n, r in result["settings"].items() for s in r if
+             isinstance(r[s], dict) and "auto_band" in r[s]]
+    if autos:
+        lines += ["", "Auto band placement (from the full pass's own people over every frame, in order; no gt):", "",
+                  "| setting | sequence | band rows at the end (fraction of height) | placements | after warm-up "
+                  "(frames > warm-up): Rcll / Prcn @0.25 | last placement |", "|---" * 6 + "|"]
+        for n, s, b in autos:
+            aw = b["after_warmup"]
+            lines.append(f"| {n} | {s} | {b['rows'] or 'off'} | {b['placements']} | {aw['Rcll@0.25']} / "
+                         f"{aw['Prcn@0.25']} ({aw['frames']} frames) | {b['why']} |")
     return "\n".join(lines)
 
 

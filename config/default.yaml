@@ -70,6 +70,16 @@ detector:
     height: 320  # band graph input height (multiple of 32)
     merge_iou: 0.5  # IoU above which a band detection and a full-frame one are the same person (OpenCV NMS over both passes) [source: ours]
     edge_px: 3.0  # band boxes within this many pixels of a band edge inside the frame are cut people and are dropped (the full-frame pass sees them whole) [source: ours]
+    placement: fixed  # fixed: the band is top..bottom; auto: placed from the full-frame pass's own people (a ground-plane fit of box height against foot row over the first frames, see README 'Detector settings'), off until then and off where the full pass finds everyone large
+    auto_warmup_frames: 25  # auto: frames of the full pass alone before the band is first placed (5 s at 5 Hz) [source: ours]
+    auto_update_every: 25  # auto: frames between re-placements [source: ours]
+    auto_samples: 400  # auto: latest full-pass people kept for the fit [source: ours]
+    auto_min_people: 15  # auto: fewer confident people than this kept: no band [source: ours]
+    auto_min_score: 0.5  # auto: full-pass people at or above this score enter the fit [source: ours]
+    auto_floor_quantile: 0.25  # auto: the full pass's floor is this quantile of the heights it finds; the band ends at the foot row where the fit gives that height (below it the full pass finds people) [source: ours]
+    auto_small_px: 150.0  # auto: a band only when that floor is below this many full-pass input pixels (people the network sees as small or medium) [source: COCO large-object area 96^2 px at the pedestrian aspect 0.41 (Caltech Pedestrians)]
+    auto_min_px: 32.0  # auto: the band reaches up to the head of the farthest person this many band-input pixels tall [source: COCO small-object side, 32 px]
+    auto_hysteresis: 0.05  # auto: a re-placement moves the band only when an edge moves more than this fraction of the frame height [source: ours]
 # re-ID CNN (appearance descriptors, part features)
 embedder:
   enabled: true  # compute appearance descriptors (needed by 'appearance', groups, re-ID)

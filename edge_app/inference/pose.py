@@ -11,6 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from edge_app.inference.band_placement import AutoBand
 from edge_app.inference.manifest import ModelError
 from edge_app.inference.session import FallbackSession, with_threads
 from edge_app.inference.settings import BandSettings, DetectorSettings, InferenceSettings
@@ -191,6 +192,8 @@ class PoseDetector:
                 f"{settings.imgsz}; re-export with `edge-app export` after changing the config")
         self.input_name = self.session.get_inputs()[0].name
         self.band_session = None
+        # placement auto: the band follows this camera's own people (inference/band_placement.py)
+        self.auto_band = AutoBand(settings.band) if settings.band.enabled and settings.band.placement == "auto" else None
         if settings.band.enabled:
             self.band_session, _, _ = FallbackSession.create(
                 models_dir, band_model_name(settings.model, settings.band), inference, precision_for=precision_for)
@@ -212,8 +215,12 @@ class PoseDetector:
     def detect(self, bgr: np.ndarray, frame_index: int = -1) -> Detections:
         blob, lb = self.preprocess(bgr)
         full = self.decoder.candidates(self.infer(blob), lb)
-        if self.band_session is None:
+        band_settings = self.settings.band
+        if self.auto_band is not None:
+            self.auto_band.observe(full.boxes, full.scores, lb.width, lb.height, lb.scale)
+            band_settings = self.auto_band.band()
+        if self.band_session is None or band_settings is None:
             return self.decoder.finish(full, frame_index)
-        band = band_candidates(self.decoder, self.infer_band, bgr, self.settings.band)
+        band = band_candidates(self.decoder, self.infer_band, bgr, band_settings)
         merged = merge_passes([full, band], self.settings.band.merge_iou, self.settings.max_detections)
         return self.decoder.finish(merged, frame_index)

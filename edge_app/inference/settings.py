@@ -62,6 +62,32 @@ class BandSettings:
     edge_px: float = param(3.0, "band boxes within this many pixels of a band edge inside the frame are "
                            "cut people and are dropped (the full-frame pass sees them whole)", min=0.0,
                            source="ours")
+    placement: str = param("fixed", "fixed: the band is top..bottom; auto: placed from the full-frame "
+                           "pass's own people (a ground-plane fit of box height against foot row over "
+                           "the first frames, see README 'Detector settings'), off until then and "
+                           "off where the full pass finds everyone large", choices=["fixed", "auto"])
+    auto_warmup_frames: int = param(25, "auto: frames of the full pass alone before the band is first "
+                                    "placed (5 s at 5 Hz)", min=1, source="ours")
+    auto_update_every: int = param(25, "auto: frames between re-placements", min=1, source="ours")
+    auto_samples: int = param(400, "auto: latest full-pass people kept for the fit", min=10, source="ours")
+    auto_min_people: int = param(15, "auto: fewer confident people than this kept: no band", min=3,
+                                 source="ours")
+    auto_min_score: float = param(0.5, "auto: full-pass people at or above this score enter the fit",
+                                  min=0.0, max=1.0, source="ours")
+    auto_floor_quantile: float = param(0.25, "auto: the full pass's floor is this quantile of the "
+                                       "heights it finds; the band ends at the foot row where the fit "
+                                       "gives that height (below it the full pass finds people)",
+                                       min=0.0, max=1.0, source="ours")
+    auto_small_px: float = param(150.0, "auto: a band only when that floor is below this many full-pass "
+                                 "input pixels (people the network sees as small or medium)",
+                                 min=1.0, source="COCO large-object area 96^2 px at the pedestrian "
+                                 "aspect 0.41 (Caltech Pedestrians)")
+    auto_min_px: float = param(32.0, "auto: the band reaches up to the head of the farthest person "
+                               "this many band-input pixels tall", min=1.0,
+                               source="COCO small-object side, 32 px")
+    auto_hysteresis: float = param(0.05, "auto: a re-placement moves the band only when an edge moves "
+                                   "more than this fraction of the frame height", min=0.0, max=1.0,
+                                   source="ours")
 
     def validate(self):
         for key in ("width", "height"):
