@@ -158,3 +158,22 @@ def test_a_track_that_was_someone_elses_is_not_selected_when_it_covers_the_perso
     assert selection_track({3: g3, 4: g4}, 4, [t53], {53: 4}) is None      # one-to-one: 53 is gt 3's here
     t58 = Track(58, np.array([317, 400, 379, 548.]), 0.9, det_index=1)
     assert selection_track({3: np.array([317, 400, 379, 548.])}, 3, [t53, t58], {53: 4, 58: 3}) == 58
+
+
+def test_the_perception_cache_key_ignores_thread_counts_and_not_the_detector_setting(tmp_path):
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from edge_app.config import load_config
+    from edge_app.runtime.target_eval import _cache_key
+
+    video = tmp_path / "v.avi"
+    video.write_bytes(b"x")
+    stages = SimpleNamespace(detector=SimpleNamespace(entry=SimpleNamespace(sha256="a")),
+                             embedder=SimpleNamespace(entry=SimpleNamespace(sha256="b")))
+    cfg = load_config(None)
+    key = _cache_key(cfg, stages, video, [0, 1])
+    threads = replace(cfg, detector=replace(cfg.detector, intra_op_threads=1),
+                      embedder=replace(cfg.embedder, intra_op_threads=3))
+    assert _cache_key(threads, stages, video, [0, 1]) == key
+    assert _cache_key(replace(cfg, detector=replace(cfg.detector, imgsz=960)), stages, video, [0, 1]) != key

@@ -22,6 +22,7 @@ from edge_app.eval.target_seq import (format_target_seq_table, identities, loop_
 
 log = logging.getLogger(__name__)
 CACHE_DIR = Path(".cache") / "target-eval"
+THREAD_KEYS = ("intra_op_threads",)
 
 
 def default_video(seq_dir: Path) -> Path:
@@ -34,8 +35,11 @@ def default_video(seq_dir: Path) -> Path:
 
 def _cache_key(cfg, stages, video: Path, frames: list) -> str:
     st = video.stat()
+    # thread counts do not change what the models output: a cache stays valid across them
+    det = {k: v for k, v in asdict(cfg.detector).items() if k not in THREAD_KEYS}
+    emb = {k: v for k, v in asdict(cfg.embedder).items() if k not in THREAD_KEYS}
     doc = {"detector": stages.detector.entry.sha256, "embedder": stages.embedder.entry.sha256,
-           "det_settings": asdict(cfg.detector), "emb_settings": asdict(cfg.embedder),
+           "det_settings": det, "emb_settings": emb,
            "min_box_px": cfg.tracking.min_box_px, "video": [video.name, st.st_size],
            "frames": frames, "version": 1}
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
