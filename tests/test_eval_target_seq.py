@@ -177,3 +177,16 @@ def test_the_perception_cache_key_ignores_thread_counts_and_not_the_detector_set
                       embedder=replace(cfg.embedder, intra_op_threads=3))
     assert _cache_key(threads, stages, video, [0, 1]) == key
     assert _cache_key(replace(cfg, detector=replace(cfg.detector, imgsz=960)), stages, video, [0, 1]) != key
+
+
+def test_a_reidentification_onto_a_partly_hidden_box_is_judged_by_the_person_its_track_then_matches():
+    a, b = [0, 0, 50, 100], [300, 0, 350, 100]
+    partial = [0, 55, 50, 100]                                   # IoU 0.45 with a: matches nobody
+    gt = {f + 1: {1: np.array(a, float), 2: np.array(b, float)} for f in range(6)}
+    out = [_o(0, "tracking", 7, {7: a, 8: b}), _o(1, "lost", None, {8: b}, dets=[b]),
+           _o(2, "reidentified", 9, {9: partial, 8: b}, reid=True), _o(3, "reidentified", 9, {9: a, 8: b})]
+    fig = score_identity(1, out, gt)
+    assert [(r["frame"], r["picked"], r["correct"], r.get("judged_frame")) for r in fig["reidentifications"]] \
+        == [(3, 1, True, 4)]
+    wrong = out[:3] + [_o(3, "reidentified", 9, {9: b, 8: a})]   # the track then sits on person 2
+    assert score_identity(1, wrong, gt)["wrong_reidentifications"] == 1

@@ -356,7 +356,7 @@ def test_target_output_says_measured_or_predicted_since_when_and_the_generation(
 # ---------------------------------------------------------------- the decision's evidence (issue 15)
 
 def levers(**kw):
-    base = dict(confirm_frames=1, plausibility=True, calibration=True, handover_s=0.0, lost_after_s=0.0,
+    base = dict(confirm_frames=1, plausibility=True, calibration=True, handover_s=0.0, lost_after_s=0.0, handover_frames=1,
                 calib_margin=0.05, gate_margin_m=0.5, max_speed_mps=2.0)
     base.update(kw)
     return ReIDSettings(target=TargetSettings(**base))
@@ -490,3 +490,63 @@ def test_a_detection_without_depth_in_the_predicted_gate_blocks_a_handover_with_
     assert sm.state == LOST and sm.rejected == {"handover_ambiguous": 1}
     sm.step([new], IMG, False, t=1.8, boxes=np.stack([new.box]))
     assert sm.state == REIDENTIFIED and sm.target_id == 9
+
+
+def _walk_then_lose(sm, x0=100.0, speed_px=100.0, k=6):
+    """Target 1 walks right at 1 m/s (100 px/m) for 1 s, person 2 beside it, then 1 is lost."""
+    for j in range(k):
+        a = box_track(1, x0 + speed_px * 0.2 * j, 0)
+        b = box_track(2, x0 + speed_px * 0.2 * j, 1)
+        b.box = b.box + np.array([0.0, 150.0, 0.0, 150.0])      # 1.5 m lower in the image
+        if j == 0:
+            sm.select(1, [a, b])
+        sm.step([a, b], IMG, False, t=0.2 * j)
+    return b
+
+
+def test_a_handover_through_a_gap_of_several_seconds_with_a_known_person_clearly_off_the_path():
+    """After 3.4 s unseen the target's new track is 0.2 m from its prediction; the person
+    who walked beside it (excluded: a known non-target) is inside the grown gate but 1.5 m
+    farther: the new track is the target, after two frames in a row; with the excluded
+    person as near as the new track, or with another new track there, it is not."""
+    kw = dict(calibration=False, handover_s=5.0, handover_frames=2, handover_clearance_m=1.0)
+    sm = TargetStateMachine(levers(**kw))
+    b = _walk_then_lose(sm)
+    for t in (1.4, 2.0, 3.0):
+        sm.step([b], IMG, False, t=t)
+    assert sm.state == LOST
+    # prediction at t = 4.4: x = 100 + 100 * 4.4 = 540; b stays at its last place (x 200, 1.5 m lower)
+    new = box_track(9, 540.0 + 20.0, 0)
+    b2 = box_track(2, 540.0, 1)
+    b2.box = b2.box + np.array([0.0, 150.0, 0.0, 150.0])
+    sm.step([new, b2], IMG, False, t=4.4, boxes=np.stack([new.box, b2.box]))
+    assert sm.state == LOST                                   # one frame: not yet
+    sm.step([new, b2], IMG, False, t=4.6, boxes=np.stack([new.box, b2.box]))
+    assert sm.state == REIDENTIFIED and sm.target_id == 9 and sm.handovers == 1
+    sm2 = TargetStateMachine(levers(**kw))
+    b = _walk_then_lose(sm2)
+    close = box_track(2, 540.0 + 60.0, 1)                     # the known person 0.4 m from the new track
+    for t in (1.4, 4.4, 4.6, 4.8):
+        sm2.step([new, close] if t > 4 else [b], IMG, False, t=t, boxes=np.stack([new.box, close.box]))
+    assert sm2.state == LOST and sm2.rejected["handover_ambiguous"] == 3
+
+
+def test_no_handover_far_off_the_prediction_nor_after_the_target_walked_out_of_the_image():
+    kw = dict(calibration=False, handover_s=5.0, handover_frames=1, handover_max_gate_m=2.5)
+    sm = TargetStateMachine(levers(**kw))
+    _walk_then_lose(sm)
+    off = box_track(9, 540.0, 0)
+    off.box = off.box + np.array([0.0, 300.0, 0.0, 300.0])    # 3 m off the prediction at 4.4 s (gate 4.4 m ungated)
+    sm.step([], IMG, False, t=1.4)
+    sm.step([off], IMG, False, t=4.4, boxes=np.stack([off.box]))
+    assert sm.state == LOST
+    sm.step([box_track(10, 540.0, 0)], IMG, False, t=4.4)
+    assert sm.state == REIDENTIFIED and sm.target_id == 10
+    out = TargetStateMachine(levers(**kw))                     # last seen at the image's right border
+    a = box_track(1, IMG[1] - 60.0, 0)
+    out.select(1, [a])
+    out.step([a], IMG, False, t=0.0)
+    out.step([], IMG, False, t=1.0)
+    newcomer = box_track(9, IMG[1] - 60.0, 0)
+    out.step([newcomer], IMG, False, t=2.0, boxes=np.stack([newcomer.box]))
+    assert out.state == LOST and out.rejected.get("handover_left_view", 0) >= 1

@@ -160,7 +160,9 @@ def score_identity(pid: int, outcomes: list, gt: dict, success_px: float = 50.0,
     success: the reported target's centre within ``success_px`` of the person's gt centre,
     over the visible frames; reid_success: the same over the visible frames where some
     detection matches the person (what the re-ID can be blamed for). A re-identification
-    is correct when the new target's box matches this person. False-target frames: a
+    is correct when the new target's box matches this person; when it matches nobody at
+    the switch, the first person its track matches while it stays the target is the one
+    picked (``judged_frame``), and nobody if it never does. False-target frames: a
     target box is reported while the person is not visible. A return: the person visible
     again after at least ``absence_s`` unseen; re-acquired at the first success after it.
     ``losses``: why each detected-but-missed frame was missed (:func:`loss_cause`)."""
@@ -198,8 +200,12 @@ def score_identity(pid: int, outcomes: list, gt: dict, success_px: float = 50.0,
         elif tbox is not None:
             false_frames += 1
         if o.reidentified:
-            reids.append({"frame": o.frame + 1, "t": round(o.t, 3), "picked": who,
+            reids.append({"frame": o.frame + 1, "t": round(o.t, 3), "picked": who, "target_id": o.target_id,
                           "score": None if o.score is None else round(o.score, 4), "correct": who == pid})
+        elif reids and reids[-1]["picked"] == 0 and o.target_id == reids[-1]["target_id"] and who:
+            # a box on a partly hidden person can miss IoU 0.5 at the switch: the person picked is the
+            # first one the new target's track matches while it is the target
+            reids[-1].update(picked=who, correct=who == pid, judged_frame=o.frame + 1)
         timeline.append([o.frame + 1, int(truth is not None), int(det_seen), o.state,
                          None if o.score is None else round(o.score, 4), who, int(bool(hit))])
     correct = sum(r["correct"] for r in reids)

@@ -120,15 +120,36 @@ class Evidence:
         px_per_m = ((b[3] - b[1]) + (last[3] - last[1])) / 2.0 / self.s.person_height_m
         return bool(float(np.linalg.norm(feet - last_feet)) <= reach_m * float(px_per_m))
 
+    def gate_radius(self, t: Optional[float]) -> float:
+        """The predicted gate's radius (m) at ``t``: ``gate_margin_m + handover_speed_error_mps
+        * time lost``, at most ``handover_max_gate_m``."""
+        if t is None or not self.history:
+            return 0.0
+        grown = self.s.gate_margin_m + self.s.handover_speed_error_mps * max(t - self.history[-1][0], 0.0)
+        return min(grown, self.s.handover_max_gate_m)
+
+    def gate_distance(self, cand, t: Optional[float]) -> Optional[float]:
+        """Metres from ``cand`` to the target's constant-velocity prediction at ``t``; None
+        without a last sighting. A detection without depth is measured on foot points."""
+        if t is None or not self.history:
+            return None
+        return _gate_distance(self.history, cand, t, self.s.person_height_m)
+
+    def left_view(self, image_shape, margin: float) -> bool:
+        """Whether the target may have walked out of the image: its last box within
+        ``margin`` (a fraction of the image size) of a border. (Its prediction leaving the
+        image is no sign: a person who stopped or turned behind an occluder is predicted out.)"""
+        b = self.last_box
+        if b is None or image_shape is None:
+            return False
+        h, w = image_shape[:2]
+        return bool(b[0] <= margin * w or b[1] <= margin * h or b[2] >= (1 - margin) * w or b[3] >= (1 - margin) * h)
+
     def predicted_gate(self, cand, t: Optional[float]) -> bool:
         """Whether ``cand`` stands inside the target's predicted gate at time ``t``
-        (module doc); False without a last sighting. A detection without depth is gated on
-        foot points, so it counts even when the tracks have positions."""
-        if t is None or not self.history:
-            return False
-        dt = max(t - self.history[-1][0], 0.0)
-        d = _gate_distance(self.history, cand, t, self.s.person_height_m)
-        return d <= self.s.gate_margin_m + self.s.handover_speed_error_mps * dt
+        (module doc); False without a last sighting."""
+        d = self.gate_distance(cand, t)
+        return d is not None and d <= self.gate_radius(t)
 
     def appearance_margin(self, cand, descriptors) -> Optional[float]:
         """max centred cosine to the target's gallery minus that to everyone else's; None

@@ -106,9 +106,21 @@ class TargetSettings:
                               "are never reused)", min=1, source=OURS)
     lost_after_s: float = param(0.4, "the target's own track may miss detections this long before the state "
                                 "is 'lost' (meanwhile 'tracking', not measured; no re-ID)", min=0.0, source=OURS)
-    handover_s: float = param(3.0, "this long after the target's track ended, a new track that is the only "
-                              "person (track or detection) inside the predicted gate is the target, without "
-                              "the model (0 = off)", min=0.0, source=OURS)
+    handover_s: float = param(5.0, "this long after the target's track ended, a new track that is the only "
+                              "one not excluded inside the predicted gate (excluded tracks there clearly "
+                              "farther, no untracked detection there) is the target, without the model "
+                              "(0 = off)", min=0.0, source=OURS)
+    exit_margin: float = param(0.02, "handover: no handover when the target was last seen within this fraction "
+                               "of the image size from a border (it may have walked out; a newcomer walks in "
+                               "there)", min=0.0, max=0.5, source=OURS)
+    handover_max_gate_m: float = param(2.5, "handover: the predicted gate's radius grows no larger than this (m)",
+                                       min=0.0, source="ours (set on PETS09-S2L1: true new tracks came 0.7-2.0 m "
+                                       "from the prediction after 3-4 s, wrong ones 3.4-3.7 m)")
+    handover_frames: int = param(2, "handover: frames in a row the same new track passes the gate checks",
+                                 min=1, source=OURS)
+    handover_clearance_m: float = param(1.0, "handover: an excluded track inside the gate must stand at least "
+                                        "this much farther from the prediction than the new track (m)",
+                                        min=0.0, source=OURS)
     handover_speed_error_mps: float = param(1.0, "predicted gate: radius gate_margin_m + this * time lost "
                                             "around the target's constant-velocity prediction (m/s)", min=0.0,
                                             source="ours (walkers change speed/heading ~1 m/s within 1-3 s)")
@@ -125,8 +137,10 @@ class TargetSettings:
                               "gallery than anyone else's by calib_margin", source=OURS)
     calib_margin: float = param(0.7, "calibration: cosine margin over the nearest other person", min=-2.0,
                                 max=2.0, source=OURS)
-    handover_margin: float = param(0.0, "calibration of a handover: the new track's descriptor at least this much "
-                                   "nearer the target's gallery than anyone else's", min=-2.0, max=2.0, source=OURS)
+    handover_margin: float = param(-0.1, "calibration of a handover: the new track's descriptor may be at most "
+                                   "this much (negative) nearer someone else's gallery than the target's (a "
+                                   "guard against a tracker's id swap; the gate decides)", min=-2.0, max=2.0,
+                                   source="ours (set on PETS09-S2L1: 3 % of the true person's frames fall below)")
     centred: bool = param(True, "calibration: remove the mean descriptor of everyone seen before the cosine",
                           source=OURS)
     gallery_size: int = param(100, "calibration: descriptors kept of the target and of the others",

@@ -77,6 +77,7 @@ class TargetStateMachine:
         self.rejected: dict = {}                   # why candidates were not re-identified
         self.log = collections.deque(maxlen=LOG_MAX)  # (t, id, score, appearance margin, plausible)
         self.handovers = 0
+        self._handover_streak: dict = {}           # new track id -> frames in a row it passed the gate
 
     @property
     def excluded(self) -> set:
@@ -106,6 +107,7 @@ class TargetStateMachine:
         self.evidence = Evidence(self.settings.target)
         self.last_seen_t = None
         self.rejected = {}
+        self._handover_streak = {}
         self.log.clear()
 
     def _auto_select(self, tracks, image_shape) -> None:
@@ -208,43 +210,67 @@ class TargetStateMachine:
                 return plan          # a missed detection or two: still the target, not measured
             self.state, self.score, self.streak = LOST, None, {}
         candidates = sorted(i for i in vis if not (self.settings.target.exclusion and i in self._excluded))
-        if workers_ok and self._handover(vis, candidates, t, descriptors, boxes):
+        if workers_ok and self._handover(vis, candidates, t, descriptors, boxes, image_shape):
             return plan
         if model_ready:
             plan.candidates = candidates
         return plan
 
-    def _handover(self, vis: dict, candidates: list, t, descriptors, boxes=None) -> bool:
-        """Within ``handover_s`` of the target's track ending, a new track that is the only
-        person inside the target's predicted gate (no other track, excluded or not, and no
-        other detection there) is the target: the tracker replaced its id. Needs no model;
-        the appearance check applies when it is on."""
+    def _handover(self, vis: dict, candidates: list, t, descriptors, boxes=None, image_shape=None) -> bool:
+        """Within ``handover_s`` of the target's track ending, a new track is the target
+        (the tracker replaced its id; no model needed) when, in ``handover_frames`` frames in
+        a row, it is the only track inside the target's predicted gate that is not on the
+        exclusion list, the target did not walk out of the image (``exit_margin``), every
+        excluded track there stands at least ``handover_clearance_m``
+        farther from the prediction (a person known not to be the target, clearly off its
+        path), no detection that no track reports is there (a newcomer), and, with
+        calibration on, its appearance is not nearer anyone else seen (``handover_margin``)."""
         ts = self.settings.target
         if not (ts.handover_s > 0 and t is not None and self.last_seen_t is not None
                 and t - self.last_seen_t <= ts.handover_s):
             return False
-        near = [i for i, tr in vis.items() if self.evidence.predicted_gate(tr, t)]
-        if len(near) != 1 or near[0] not in candidates:
-            if len(near) > 1:
-                self.rejected["handover_ambiguous"] = self.rejected.get("handover_ambiguous", 0) + 1
+        if self.evidence.left_view(image_shape, ts.exit_margin):
+            self._reject("handover_left_view")   # a newcomer walks in where the target walked out
             return False
-        if boxes is not None:   # detections no track reports yet (a new track is tentative) count too
-            others = sum(1 for b in boxes if self.evidence.predicted_gate(_Box(b), t))
-            if others > 1:
-                self.rejected["handover_ambiguous"] = self.rejected.get("handover_ambiguous", 0) + 1
-                return False
-        candidates = near
-        tid = candidates[0]
-        if ts.calibration:
+        tid = self._handover_candidate(vis, candidates, t, boxes)
+        if tid is not None and ts.calibration:
             m = self.evidence.appearance_margin(vis[tid], descriptors)
             if m is None or m < ts.handover_margin:
-                self.rejected["handover_appearance"] = self.rejected.get("handover_appearance", 0) + 1
-                return False
+                self._reject("handover_appearance")
+                tid = None
+        n = self._handover_streak.get(tid, 0) + 1 if tid is not None else 0
+        self._handover_streak = {} if tid is None else {tid: n}
+        if tid is None or n < ts.handover_frames:
+            return False
         self.target_id, self.state, self.score = tid, REIDENTIFIED, None
-        self.streak = {}
+        self.streak, self._handover_streak = {}, {}
         self.reidentifications += 1
         self.handovers += 1
         return True
+
+    def _handover_candidate(self, vis: dict, candidates: list, t, boxes) -> Optional[int]:
+        """The one new track the gate holds this frame (see :meth:`_handover`), or None."""
+        ev, ts = self.evidence, self.settings.target
+        radius = ev.gate_radius(t)
+        near = {i: d for i, tr in vis.items() if (d := ev.gate_distance(tr, t)) is not None and d <= radius}
+        free = [i for i in near if i in candidates]
+        if len(free) != 1:
+            if len(free) > 1:
+                self._reject("handover_ambiguous")
+            return None
+        tid = free[0]
+        if any(d < near[tid] + ts.handover_clearance_m for i, d in near.items() if i != tid):
+            self._reject("handover_ambiguous")
+            return None
+        if boxes is not None:   # detections no track reports yet (a new track is tentative) count too
+            reported = {tr.det_index for tr in vis.values()}
+            if any(ev.predicted_gate(_Box(b), t) for k, b in enumerate(boxes) if k not in reported):
+                self._reject("handover_ambiguous")
+                return None
+        return tid
+
+    def _reject(self, why: str) -> None:
+        self.rejected[why] = self.rejected.get(why, 0) + 1
 
     def _touch_excluded(self, tracks) -> None:
         for t in tracks:
