@@ -23,12 +23,15 @@ W, H = 160, 120
 
 class SyntheticSource:
     """``n`` frames (None = endless) of two people walking; ``fps`` > 0 makes ``read``
-    take 1/fps like a camera; ``stall_after`` frames, ``read`` blocks until ``release``."""
+    take 1/fps like a camera; ``stall_after`` frames, ``read`` blocks until ``release``.
+    ``clock`` (a tests/virtual_clock.VirtualClock): reads take virtual time and frames are
+    stamped with it."""
 
     name = "synthetic"
 
-    def __init__(self, n=None, fps=0.0, live=False, stall_after=None, fail_after=None):
+    def __init__(self, n=None, fps=0.0, live=False, stall_after=None, fail_after=None, clock=None):
         self.n, self.fps, self.is_live = n, fps or None, live
+        self.clock = clock
         self.stall_after, self.fail_after = stall_after, fail_after
         self.skipped = 0
         self.delivered = 0
@@ -42,16 +45,32 @@ class SyntheticSource:
         if self.fail_after is not None and self.delivered >= self.fail_after:
             raise OSError("device vanished (synthetic)")
         if self.stall_after is not None and self.delivered >= self.stall_after:
-            self.stalled_at = time.monotonic()
-            self.release.wait()
+            self.stalled_at = self._now()
+            if self.clock is not None:
+                self.clock.wait(self.release, 1e6)
+            else:
+                self.release.wait()
             return None
         if self.fps:
-            time.sleep(1.0 / self.fps)
+            self._sleep(1.0 / self.fps)
         i = self.delivered
         self.delivered += 1
         img = np.full((H, W, 3), 40, np.uint8)
         img[:, (i * 3) % W] = 255
-        return Frame(index=i, t=i / (self.fps or 25.0), bgr=img, t_capture=time.monotonic())
+        return Frame(index=i, t=i / (self.fps or 25.0), bgr=img, t_capture=self._now())
+
+    def _now(self) -> float:
+        return self.clock.monotonic() if self.clock is not None else time.monotonic()
+
+    def _sleep(self, seconds: float) -> None:
+        if self.clock is not None:
+            self.clock.sleep(seconds)
+        else:
+            time.sleep(seconds)
+
+    def reopen(self):
+        """A live camera reopened after a disconnect (sources/faulty.py reopens its inner source)."""
+        self.reopened = getattr(self, "reopened", 0) + 1
 
     def close(self):
         self.closed = True
@@ -59,17 +78,22 @@ class SyntheticSource:
 
 
 class TimedDetector:
-    """Two people side by side moving right 2 px a frame; ``detect`` takes ``cost_s``."""
+    """Two people side by side moving right 2 px a frame; ``detect`` takes ``cost_s`` (of the
+    virtual ``clock``'s time when one is given)."""
 
-    def __init__(self, cost_s: float = 0.0):
+    def __init__(self, cost_s: float = 0.0, clock=None):
         self.cost_s = cost_s
+        self.clock = clock
         self.calls = 0
         self.info = None
 
     def detect(self, bgr, frame_index=-1):
         self.calls += 1
         if self.cost_s:
-            time.sleep(self.cost_s)
+            if self.clock is not None:
+                self.clock.sleep(self.cost_s)
+            else:
+                time.sleep(self.cost_s)
         x = 10.0 + 2.0 * (frame_index % 30)
         boxes = np.array([[x, 20, x + 30, 100], [x + 35, 22, x + 65, 100]], np.float32)
         kpts = np.zeros((2, 17, 3), np.float32)
@@ -79,12 +103,12 @@ class TimedDetector:
         return Detections(boxes, np.array([0.9, 0.8], np.float32), kpts, None, None, frame_index)
 
 
-def make_stages(cfg, cost_s: float = 0.0):
+def make_stages(cfg, cost_s: float = 0.0, clock=None):
     """Real tracker and group pipeline (when they are importable) behind the timed detector."""
     from edge_app.runtime.pipeline import ManualTarget, Stages
     from edge_app.tracking import make_tracker
 
-    st = Stages(detector=TimedDetector(cost_s))
+    st = Stages(detector=TimedDetector(cost_s, clock))
     st.tracker = make_tracker(cfg.tracking)
     from edge_app.groups import GroupPipeline
 

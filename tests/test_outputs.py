@@ -189,7 +189,7 @@ def test_mcap_ros2_encoding_decodes_with_mcap_ros2(tmp_path):
     assert dec.shape == (60, 80, 3)
 
 
-@pytest.mark.realtime   # asserts on the wall clock
+@pytest.mark.realtime   # what a send costs is libzmq's own I/O thread on the real clock
 def test_zmq_pub_topics_reach_a_subscriber_and_no_subscriber_costs_nothing():
     ctx = zmq.Context.instance()
     pub = ZmqPublisher("tcp://127.0.0.1:*", topic="robot1")
@@ -280,13 +280,18 @@ class Stuck(ThreadedOutput):
         self.gate.wait()
 
 
-@pytest.mark.realtime   # asserts on the wall clock
 def test_full_queue_drops_and_counts_instead_of_blocking():
+    import threading
+
     s = Stuck()
-    t0 = time.perf_counter()
-    results = [s.submit(record(i)) for i in range(20)]
-    assert time.perf_counter() - t0 < 0.1
-    assert results.count(False) == s.dropped and s.dropped >= 16
+    results = []
+    th = threading.Thread(target=lambda: results.extend(s.submit(record(i)) for i in range(20)), daemon=True)
+    th.start()
+    th.join(30)        # liveness only: the sink never returns, so a blocking submit would hang here
+    assert not th.is_alive() and len(results) == 20
+    # queue of 3 (+ the one the stuck write holds, once its thread has taken it): the rest dropped
+    assert results.count(False) == s.dropped and s.dropped in (16, 17)
+    assert results[:3] == [True] * 3 and results[-1] is False
     assert not s.close(timeout=0.2)                     # a stuck sink: close gives up in time
     s.gate.set()
 

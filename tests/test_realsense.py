@@ -151,7 +151,9 @@ def test_stalled_camera_raises_and_reconnects_through_the_grabber(camera):
     src = RealSenseSource(_settings(), device=camera.dev, timeout_ms=300)
     g = LatestFrameGrabber(src, reconnect=ReconnectPolicy(0.05, 0.2, 0)).start()
     try:
-        time.sleep(0.5)
+        end = time.monotonic() + 10                     # liveness only: the camera streams
+        while g.delivered < 3 and time.monotonic() < end:
+            time.sleep(0.02)
         before = g.delivered
         assert before >= 3
         camera.pause()                                  # the camera stops streaming

@@ -4,7 +4,6 @@ disconnects and returns, corrupt / black / wrong-size / wrong-dtype frames, out-
 and repeated timestamps, missing / misaligned / NaN / inf / zero depth, looping files."""
 import json
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +16,7 @@ from edge_app.sources.faulty import FAULT_KINDS, Fault, FaultySource
 from edge_app.sources.frame_check import FrameCheck
 from edge_app.types import Frame, Intrinsics
 from runtime_fakes import H, W, SyntheticSource, make_stages, sort_config
+from virtual_clock import VirtualClock
 
 
 def _lines(path):
@@ -190,72 +190,82 @@ def test_ordered_run_through_every_frame_and_depth_fault(tmp_path):
     assert {p["id"] for p in recs[-1]["persons"]} <= {1, 2, 3, 4}
 
 
-@pytest.mark.realtime   # asserts on the wall clock
+def _camera(vc, fps, fault):
+    return FaultySource(SyntheticSource(fps=fps, live=True, clock=vc), [fault], clock=vc.monotonic)
+
+
 def test_camera_disconnect_reports_source_lost_then_resumes():
+    """On virtual time (tests/virtual_clock.py): the real grabber thread reconnects with its
+    back-off while a watcher samples the loop's status every 50 ms."""
     cfg = sort_config(runtime={"rate_hz": 20.0, "realtime": True, "reconnect_backoff_s": 0.05,
                                "reconnect_max_backoff_s": 0.2, "status_every_s": 0.1})
-    src = FaultySource(SyntheticSource(fps=40.0, live=True), [Fault("disconnect", at=20, duration_s=0.8)])
-    pipe = Pipeline(cfg, make_stages(cfg), src, [], RunRequest("camera"))
+    vc = VirtualClock()
+    src = _camera(vc, 40.0, Fault("disconnect", at=20, duration_s=0.8))
+    pipe = Pipeline(cfg, make_stages(cfg), src, [], RunRequest("camera"), clock=vc.clock())
     stop = threading.Event()
     seen = []
-    th = threading.Thread(target=lambda: seen.append(pipe.run(stop)))
-    th.start()
-    try:
-        lost_status, end = None, time.monotonic() + 5
-        while time.monotonic() < end and lost_status is None:
+
+    def watch():
+        lost_at_frames = None
+        while not stop.is_set():
+            vc.sleep(0.05)
             st = pipe.status()
-            if st["source_lost"]:
-                lost_status = st
-            time.sleep(0.02)
-        assert lost_status and "disconnected" in lost_status["source_error"]
-        assert "SOURCE LOST" in pipe._status_text()
-        frames_when_lost = pipe.timing.frames
-        end = time.monotonic() + 5
-        while time.monotonic() < end and pipe.timing.frames < frames_when_lost + 10:
-            time.sleep(0.02)
-        st = pipe.status()
-        assert not st["source_lost"] and st["source_reconnects"] == 1 and st["running"]
-        assert pipe.timing.frames >= frames_when_lost + 10            # frames flow again
-    finally:
-        stop.set()
-        th.join(5)
-    s = seen[0]
-    assert s["source_reconnects"] == 1 and 0.7 <= s["source_lost_s"] < 2.0
-    assert src.reopen_attempts >= 2                               # backed off, retried, succeeded
+            seen.append(dict(st, text=pipe._status_text(), frames=pipe.timing.frames))
+            if st["source_lost"] and lost_at_frames is None:
+                lost_at_frames = pipe.timing.frames
+            if lost_at_frames is not None and pipe.timing.frames >= lost_at_frames + 10:
+                stop.set()                                   # frames flow again: end the run
+
+    def body():
+        vc.thread(watch, "watcher").start()
+        return pipe.run(stop)
+    s = vc.call(body)
+    lost = [x for x in seen if x["source_lost"]]
+    assert lost and all("disconnected" in x["source_error"] and "SOURCE LOST" in x["text"] for x in lost)
+    frames_when_lost = lost[1]["frames"]
+    assert {x["frames"] for x in lost[1:]} == {frames_when_lost}   # past the one pending: no frame while gone
+    after = seen[seen.index(lost[-1]) + 1:]
+    assert after and not any(x["source_lost"] for x in after) and after[-1]["running"]
+    assert after[-1]["source_reconnects"] == 1 and after[-1]["frames"] >= lost[0]["frames"] + 10   # frames flow again
+    # unplugged for 0.8 s; reopened after 0.05, 0.1, 0.2, 0.2, 0.2, 0.2 s: back on the sixth try
+    assert s["source_reconnects"] == 1 and src.reopen_attempts == 6
+    assert s["source_lost_s"] == pytest.approx(0.95, abs=1e-3)
 
 
-@pytest.mark.realtime   # asserts on the wall clock
 def test_reconnect_gives_up_after_max_attempts_and_the_run_ends():
     cfg = sort_config(runtime={"rate_hz": 20.0, "realtime": True, "reconnect_backoff_s": 0.02,
                                "reconnect_max_attempts": 3})
-    src = FaultySource(SyntheticSource(fps=40.0, live=True), [Fault("disconnect", at=5, duration_s=60.0)])
-    t0 = time.monotonic()
-    s = Pipeline(cfg, make_stages(cfg), src, [], RunRequest("camera")).run()
-    assert time.monotonic() - t0 < 3.0
+    vc = VirtualClock()
+    src = _camera(vc, 40.0, Fault("disconnect", at=5, duration_s=60.0))
+    s = vc.call(Pipeline(cfg, make_stages(cfg), src, [], RunRequest("camera"), clock=vc.clock()).run)
     assert src.reopen_attempts == 3 and "still disconnected" in s["source_error"]
+    # lost at the 6th read (0.15 s), tries after 0.02, 0.04 and 0.08 s, then the run ends
+    assert vc.t == pytest.approx(0.15 + 0.14, abs=0.03)
 
 
 def test_reconnect_backoff_doubles_up_to_its_bound():
     from edge_app.runtime.grabber import LatestFrameGrabber, ReconnectPolicy
 
-    src = FaultySource(SyntheticSource(fps=100.0, live=True), [Fault("disconnect", at=1, duration_s=0.75)])
+    vc = VirtualClock()
+    src = _camera(vc, 100.0, Fault("disconnect", at=1, duration_s=0.75))
     times = []
     real_reopen = src.reopen
 
     def timed_reopen():
-        times.append(time.monotonic())
+        times.append(vc.monotonic())
         real_reopen()
 
     src.reopen = timed_reopen
-    g = LatestFrameGrabber(src, reconnect=ReconnectPolicy(0.05, 0.2, 0)).start()
-    end = time.monotonic() + 3
-    while g.reconnects == 0 and time.monotonic() < end:
-        time.sleep(0.01)
-    g.close()
-    gaps = np.diff(times)
-    assert g.reconnects == 1 and len(times) >= 4
-    assert gaps[0] == pytest.approx(0.1, abs=0.04)                 # 0.05, then doubled
-    assert max(gaps) < 0.2 + 0.06                                   # never beyond the bound
+
+    def body():
+        g = LatestFrameGrabber(src, reconnect=ReconnectPolicy(0.05, 0.2, 0), clock=vc.clock()).start()
+        while g.reconnects == 0:
+            vc.sleep(0.01)
+        g.close()
+        return g
+    g = vc.call(body)
+    assert g.reconnects == 1
+    assert np.diff(times) == pytest.approx([0.1, 0.2, 0.2, 0.2], abs=1e-9)   # 0.05, doubled, bounded
 
 
 def test_looping_file_sources_keep_time_and_frame_numbers_increasing(tmp_path, vtest):

@@ -139,7 +139,9 @@ def test_a_camera_that_appears_after_start_is_used_without_a_restart(tmp_path):
     try:
         assert ns.wait_for("READY=1", timeout=10)               # ready although the camera is not
         assert ns.wait_for("NOT THERE YET", timeout=5)
-        time.sleep(0.3)
+        end = time.monotonic() + 10                              # liveness only: it keeps trying
+        while cam.opens < 3 and time.monotonic() < end:
+            time.sleep(0.02)
         assert pipe.timing.frames == 0 and cam.opens >= 3 and pipe.status()["source_pending"]
         now[0] = 3.5                                             # the camera enumerates
         end = time.monotonic() + 10

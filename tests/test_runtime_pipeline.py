@@ -1,8 +1,10 @@
 """The main loop: pacing, frame policies, slow outputs, failures, reports (runtime/pipeline.py).
 
 Sources and the detector are test doubles with exact timing (tests/runtime_fakes.py);
-the tracker and the group pipeline are the real ones. The end-to-end test at the bottom
-runs the real models on vtest.avi when they are exported.
+the tracker and the group pipeline are the real ones. The realtime policy (the real grabber
+thread and the loop) runs on virtual time (tests/virtual_clock.py): exact periods, the same
+figures at any load; one test runs it on the real clock (marked realtime). The end-to-end
+test at the bottom runs the real models on vtest.avi when they are exported.
 """
 import json
 import threading
@@ -16,7 +18,9 @@ from edge_app.runtime.outputs import open_outputs
 from edge_app.runtime.outputs.base import ThreadedOutput
 from edge_app.runtime.entry import format_profile, profile_pipeline, run_pipeline
 from edge_app.runtime.pipeline import Pipeline, RunRequest
+from edge_app.runtime.frame_policy import SLICE_S
 from runtime_fakes import SyntheticSource, TimedDetector, make_stages, sort_config
+from virtual_clock import VirtualClock
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,7 +36,30 @@ def _lines(path):
     return [json.loads(line) for line in Path(path).read_text().splitlines()]
 
 
-@pytest.mark.realtime   # asserts on the wall clock
+def _run_virtual(cfg, fps, cost_s=0.0, outputs=(), stop=None, **req):
+    """A realtime run on virtual time: a live camera at ``fps``, ``cost_s`` of detector work."""
+    vc = VirtualClock()
+    src = SyntheticSource(fps=fps, live=True, clock=vc)
+    pipe = Pipeline(cfg, make_stages(cfg, cost_s, clock=vc), src, list(outputs), RunRequest("synthetic", **req),
+                    clock=vc.clock())
+    return vc, src, pipe, vc.call(pipe.run, stop)
+
+
+def test_realtime_5hz_over_a_fast_camera_takes_the_newest_frame_and_drops_the_rest():
+    cfg = sort_config(runtime={"rate_hz": 5.0, "realtime": True})
+    vc, src, pipe, s = _run_virtual(cfg, 100.0, cost_s=0.02, max_seconds=2.0)   # camera 20x the loop
+    assert s["mode"] == "realtime"
+    # the first frame arrives at 10 ms, then one every 200 ms tick until 2 s have passed
+    assert s["frames"] == 11 and s["deadline_misses"] == 0
+    assert s["achieved_hz"] == pytest.approx(11 / 2.21, rel=1e-3)
+    g = pipe.grabber
+    assert g.delivered == 221 and s["dropped_frames"] == g.delivered - s["frames"] - (1 if g._fresh else 0) == 209
+    # newest frame: taken at most one camera period (10 ms) after its capture, plus 20 ms of work
+    assert s["e2e_latency"]["min"] == pytest.approx(20.0) and s["e2e_latency"]["max"] == pytest.approx(30.0)
+    assert s["stages"]["detect"]["max"] == pytest.approx(20.0)   # the stage's cost, on the loop's clock
+
+
+@pytest.mark.realtime   # the one real-clock run of the grabber thread and the loop (OS scheduling, GIL)
 def test_realtime_5hz_over_fast_source_drops_frames_and_holds_rate():
     cfg = sort_config(runtime={"rate_hz": 5.0, "realtime": True})
     src = SyntheticSource(fps=100.0, live=True)       # 20x faster than the loop
@@ -69,43 +96,65 @@ def test_ordered_file_source_reads_every_frame_in_order(tmp_path):
         assert timing["stages"][stage]["n"] == 25
 
 
-@pytest.mark.realtime   # asserts on the wall clock
 def test_overrunning_stage_counts_deadline_misses_without_bursting():
     cfg = sort_config(runtime={"rate_hz": 10.0, "realtime": True})
-    src = SyntheticSource(fps=200.0, live=True)
-    _, s = _run(cfg, src, cost_s=0.15, max_seconds=1.5)   # 150 ms work, 100 ms budget
-    assert s["frames"] >= 5
-    assert s["deadline_misses"] == s["frames"]
-    # an overrun starts the next frame at once: the rate is the work rate, not above it
-    assert s["achieved_hz"] == pytest.approx(1 / 0.15, rel=0.15)
+    vc = VirtualClock()
+    starts = []
+
+    class Overrunning(TimedDetector):   # 150 ms of work for 5 frames (100 ms budget), then 20 ms
+        def detect(self, bgr, frame_index=-1):
+            starts.append(vc.monotonic())
+            vc.sleep(0.15 if len(starts) <= 5 else 0.02)
+            return super().detect(bgr, frame_index)
+
+    stages = make_stages(cfg)
+    stages.detector = Overrunning()
+    pipe = Pipeline(cfg, stages, SyntheticSource(fps=200.0, live=True, clock=vc), [],
+                    RunRequest("synthetic", max_seconds=1.5), clock=vc.clock())
+    s = vc.call(pipe.run)
+    assert s["deadline_misses"] == 5 and s["frames"] == 13
+    gaps = [round(b - a, 9) for a, b in zip(starts, starts[1:])]
+    # an overrun starts the next frame at once; after the last one the ticks restart from
+    # there, one every 100 ms: never a burst to catch up the missed ticks
+    assert gaps[:4] == [0.15] * 4 and gaps[4:] == [0.15] + [0.1] * (len(gaps) - 5)
 
 
 class SlowOutput(ThreadedOutput):
-    """A consumer that needs 0.5 s per frame (a stuck disk or network)."""
+    """A consumer stuck on its first frame until ``gate`` opens (a stuck disk or network);
+    records the wait the loop allowed each submit."""
 
     name = "slow"
     wants_image = True
 
     def __init__(self):
         self.seen = 0
+        self.gate = threading.Event()
+        self.waits = []
         super().__init__(queue_size=2)
 
+    def submit(self, record, image=None, wait=0.0):
+        self.waits.append(wait)
+        return super().submit(record, image, wait)
+
     def _write(self, record, image):
-        time.sleep(0.5)
+        self.gate.wait(10)
         self.seen += 1
 
 
-@pytest.mark.realtime   # asserts on the wall clock
 def test_slow_output_does_not_slow_the_loop():
     cfg = sort_config(runtime={"rate_hz": 10.0, "realtime": True, "worker_join_timeout_s": 0.2})
     slow = SlowOutput()
-    src = SyntheticSource(fps=100.0, live=True)
-    _, s = _run(cfg, src, cost_s=0.005, outputs=[slow], max_seconds=1.5)
-    assert s["achieved_hz"] == pytest.approx(10.0, rel=0.1)
-    assert s["deadline_misses"] == 0
-    assert s["stages"]["output"]["max"] < 20.0          # submitting never waited on the sink
+    try:
+        _, _, _, s = _run_virtual(cfg, 100.0, cost_s=0.005, outputs=[slow], max_seconds=1.5)
+    finally:
+        slow.gate.set()
+    assert s["frames"] == 15 and s["deadline_misses"] == 0
+    assert s["achieved_hz"] == pytest.approx(10.0, rel=0.01)
+    assert slow.waits == [0.0] * s["frames"]             # realtime: no submit may wait on the sink
     out = s["outputs"]["slow"]
-    assert out["dropped"] >= 5                           # the queue overflowed and dropped
+    # two queued (plus one in the stuck write, once the sink's own real thread has taken it),
+    # every other one dropped and counted
+    assert s["frames"] - 3 <= out["dropped"] <= s["frames"] - 2
     assert out["written"] + out["dropped"] + out["lag"] <= s["frames"]
 
 
@@ -156,34 +205,44 @@ def test_too_many_failures_in_a_row_end_the_run(tmp_path):
     assert (tmp_path / "timing.json").exists()         # shut down properly anyway
 
 
-@pytest.mark.realtime   # asserts on the wall clock
 def test_stop_event_ends_a_realtime_run_promptly():
     cfg = sort_config(runtime={"rate_hz": 5.0, "realtime": True})
     stop = threading.Event()
-    src = SyntheticSource(fps=30.0, live=True)
-    pipe = Pipeline(cfg, make_stages(cfg), src, [], RunRequest("synthetic"))
-    threading.Timer(0.5, stop.set).start()
-    t0 = time.monotonic()
-    s = pipe.run(stop)
-    assert time.monotonic() - t0 < 1.0
-    assert 2 <= s["frames"] <= 4 and src.closed
+    vc = VirtualClock()
+    src = SyntheticSource(fps=30.0, live=True, clock=vc)
+    pipe = Pipeline(cfg, make_stages(cfg), src, [], RunRequest("synthetic"), clock=vc.clock())
+    ended = {}
+
+    def body():
+        def stopper():   # the stop signal 0.5 s into the run
+            vc.sleep(0.5)
+            stop.set()
+        vc.thread(stopper, "stopper").start()
+        s = pipe.run(stop)
+        ended["t"] = vc.monotonic()
+        return s
+    s = vc.call(body)
+    # frames at the 0, 0.2 and 0.4 s ticks; the loop sleeps in slices, so it sees the stop at once
+    assert s["frames"] == 3 and src.closed
+    assert 0.5 <= ended["t"] <= 0.5 + SLICE_S
 
 
 def test_profile_excludes_warmup_and_reports_the_contract_keys(tmp_path):
     cfg = sort_config(runtime={"rate_hz": 5.0})
+    vc = VirtualClock()
 
     class SlowFirst(TimedDetector):
         def detect(self, bgr, frame_index=-1):
-            time.sleep(0.3 if frame_index < 2 else 0.001)   # a slow warm-up
+            vc.sleep(0.3 if frame_index < 2 else 0.001)   # a slow warm-up (virtual time)
             return super().detect(bgr, frame_index)
 
     stages = make_stages(cfg)
     stages.detector = SlowFirst()
     path = tmp_path / "p.json"
-    rep = profile_pipeline(cfg, "synthetic", frames=10, warmup=2, json_path=str(path),
-                           stages=stages, source=SyntheticSource(n=100))
+    rep = vc.call(profile_pipeline, cfg, "synthetic", frames=10, warmup=2, json_path=str(path),
+                  stages=stages, source=SyntheticSource(n=100), clock=vc.clock())
     assert rep["frames"] == 10 and rep["stages"]["detect"]["n"] == 10
-    assert rep["stages"]["detect"]["max"] < 100          # warm-up not in the statistics
+    assert rep["stages"]["detect"]["max"] == pytest.approx(1.0)   # warm-up (300 ms) not in the statistics
     on_disk = json.loads(path.read_text())
     for key in ("hz", "providers", "stages", "deadline_miss_rate", "e2e_p95_ms", "dropped_frames", "rss_mb"):
         assert key in on_disk

@@ -15,6 +15,7 @@ import pytest
 from edge_app.runtime.pipeline import Pipeline, RunRequest
 from edge_app.runtime.systemd import SystemdNotifier, Watchdog, watchdog_interval_s
 from runtime_fakes import SyntheticSource, make_stages, sort_config
+from virtual_clock import VirtualClock
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -52,6 +53,15 @@ class NotifySocket:
         self._stop.set()
         self._t.join(1)
         self.sock.close()
+
+
+def _wait_for(cond, timeout=10.0):   # liveness only: a datagram reaches the socket thread
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return cond()
 
 
 @pytest.fixture
@@ -114,30 +124,47 @@ def test_watchdog_is_rate_limited(notify_path):
 
 
 def test_watchdog_pings_stop_when_frames_stop(notify_path, monkeypatch):
+    """On virtual time (tests/virtual_clock.py): the loop, the grabber and the watchdog share
+    the clock; every datagram is stamped with it as it is sent, and still goes to the socket."""
     monkeypatch.setenv("WATCHDOG_USEC", "200000")   # WatchdogSec=0.2 -> ping every 0.1 s
     monkeypatch.delenv("WATCHDOG_PID", raising=False)
+    vc = VirtualClock()
+
+    class StampedNotifier(SystemdNotifier):
+        sent_at = []
+
+        def notify(self, **fields):
+            self.sent_at.append((vc.monotonic(), "\n".join(f"{k}={v}" for k, v in fields.items())))
+            return super().notify(**fields)
+
     cfg = sort_config(runtime={"rate_hz": 10.0, "realtime": True, "status_every_s": 0.2,
                                "worker_join_timeout_s": 0.5})  # the stalled read never returns
-    src = SyntheticSource(fps=20.0, live=True, stall_after=15)   # frames for ~0.75 s, then none
-    pipe = Pipeline(cfg, make_stages(cfg), src, [], RunRequest("synthetic"),
-                    notifier=SystemdNotifier(notify_path.address))
+    src = SyntheticSource(fps=20.0, live=True, stall_after=15, clock=vc)   # frames for 0.75 s, then none
+    notifier = StampedNotifier(notify_path.address)
+    pipe = Pipeline(cfg, make_stages(cfg), src, [], RunRequest("synthetic"), notifier=notifier, clock=vc.clock())
     stop = threading.Event()
-    th = threading.Thread(target=pipe.run, args=(stop,))
-    th.start()
-    try:
-        time.sleep(2.0)
-    finally:
-        stop.set()
-        th.join(5)
-    assert not th.is_alive()
-    msgs = notify_path.messages
+
+    def body():
+        def stopper():
+            vc.sleep(2.0)
+            stop.set()
+        vc.thread(stopper, "stopper").start()
+        return pipe.run(stop)
+    vc.call(body)
+    msgs = notifier.sent_at
     assert msgs[0][1].startswith("READY=1")
     pings = [t for t, m in msgs if "WATCHDOG=1" in m]
-    assert src.stalled_at is not None
-    assert len([t for t in pings if t < src.stalled_at]) >= 4     # while frames flow
-    assert not [t for t in pings if t > src.stalled_at + 0.25]   # none once they stopped
+    assert src.stalled_at == pytest.approx(0.75)
+    # while frames flow: a ping 0.1 to 0.2 s after the last (the period, then the next frame's
+    # tick); none once they stopped
+    gaps = [b - a for a, b in zip(pings, pings[1:])]
+    assert len(pings) >= 4 and all(0.1 - 1e-6 <= g <= 0.2 + 1e-6 for g in gaps)
+    assert pings[-1] <= src.stalled_at
     # the loop itself is alive (STATUS goes on) - only the watchdog tells systemd
     assert [t for t, m in msgs if m.startswith("STATUS=") and t > src.stalled_at + 0.5]
+    # the same datagrams reached the socket
+    assert _wait_for(lambda: len(notify_path.messages) == len(msgs))
+    assert [m for _, m in notify_path.messages] == [m for _, m in msgs]
 
 
 def test_sigterm_during_a_run_leaves_complete_readable_outputs(tmp_path):

@@ -7,6 +7,7 @@ import threading
 from pathlib import Path
 from typing import Optional
 
+from edge_app.runtime.clock import REAL_CLOCK, Clock
 from edge_app.runtime.host import host_info
 from edge_app.runtime.pipeline import Pipeline, RunRequest, Stages
 from edge_app.runtime.timing import LOOP_STAGES
@@ -36,12 +37,12 @@ def run_pipeline(cfg, source_uri: str, out_dir: str, max_frames: Optional[int] =
 
 def profile_pipeline(cfg, source_uri: str, frames: int = 100, warmup: int = 10,
                      json_path: Optional[str] = None, *, stages: Optional[Stages] = None,
-                     source=None) -> dict:
+                     source=None, clock: Clock = REAL_CLOCK) -> dict:
     """``edge-app profile``: ``frames`` frames after ``warmup``, no files written; the report
     has the foundation keys (hz, providers, stages) plus deadline_miss_rate, e2e_p95_ms,
     dropped_frames, rss_mb, the precision/input size of each model and the host."""
     req = RunRequest(source_uri=source_uri, out_dir=None, max_frames=frames, warmup_frames=warmup)
-    pipe = Pipeline.from_config(cfg, req, stages=stages, source=source)
+    pipe = Pipeline.from_config(cfg, req, stages=stages, source=source, clock=clock)
     s = pipe.run()
     report = {
         "hz": s["achieved_hz"],

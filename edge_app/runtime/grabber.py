@@ -8,14 +8,18 @@ camera.
 A live source whose read fails is reconnected (``reconnect``: first wait, doubling up to
 a bound, optionally a bounded number of attempts); meanwhile ``source_lost`` is true and
 the loop reports it. Each successful reconnect bumps ``stream_generation``.
+
+Time, waits and the thread come from the injected :class:`~edge_app.runtime.clock.Clock`
+(the loop's), so the grabber runs on a test's virtual clock like the loop does.
 """
 from __future__ import annotations
 
 import logging
 import threading
-import time
 from dataclasses import dataclass
 from typing import Optional
+
+from edge_app.runtime.clock import REAL_CLOCK, Clock
 
 log = logging.getLogger(__name__)
 
@@ -30,7 +34,7 @@ class ReconnectPolicy:
 class LatestFrameGrabber:
     """Owns ``source.read()`` in a thread; ``take()`` hands out the newest unseen frame."""
 
-    def __init__(self, source, pace_fps: Optional[float] = None, clock=time.monotonic,
+    def __init__(self, source, pace_fps: Optional[float] = None, clock: Clock = REAL_CLOCK,
                  reconnect: Optional[ReconnectPolicy] = None):
         self.source = source
         self.reconnect = reconnect
@@ -43,7 +47,9 @@ class LatestFrameGrabber:
         self.last_source_error: Optional[str] = None
         self.pace_fps = pace_fps if pace_fps and pace_fps > 0 else None
         self.clock = clock
+        self._now = clock.monotonic
         self._cond = threading.Condition()
+        self._ready = threading.Event()   # set while a fresh frame waits, or once the source ended
         self._latest = None
         self._fresh = False
         self.delivered = 0       # frames the source gave us
@@ -51,7 +57,8 @@ class LatestFrameGrabber:
         self.ended = False       # the source ended or failed
         self.error: Optional[BaseException] = None
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="frame-grabber", daemon=True)
+        self._ended = threading.Event()   # _run has returned (or is about to)
+        self._thread = clock.thread(self._run, "frame-grabber")
 
     def start(self) -> "LatestFrameGrabber":
         self._thread.start()
@@ -65,7 +72,7 @@ class LatestFrameGrabber:
 
     def _run(self) -> None:
         period = 1.0 / self.pace_fps if self.pace_fps else None
-        next_t = self.clock()
+        next_t = self._now()
         try:
             while not self._stop.is_set():
                 try:
@@ -75,43 +82,44 @@ class LatestFrameGrabber:
                         raise
                     if not self._reconnect(e):
                         break
-                    next_t = self.clock()
+                    next_t = self._now()
                     continue
                 if frame is None:
                     break
                 if not frame.t_capture:
-                    frame.t_capture = self.clock()
+                    frame.t_capture = self._now()
                 with self._cond:
                     self._latest = frame
                     self._fresh = True
                     self.delivered += 1
-                    self._cond.notify_all()
+                    self._ready.set()
                 if period is not None:
                     # replay a file at its own rate: sleep to the next frame's slot
                     next_t += period
-                    delay = next_t - self.clock()
+                    delay = next_t - self._now()
                     if delay > 0:
-                        self._stop.wait(delay)
+                        self.clock.wait(self._stop, delay)
                     else:
-                        next_t = self.clock()
+                        next_t = self._now()
         except Exception as e:  # noqa: BLE001 - a vanished device ends the run, reported by the loop
             self.error = e
             log.error("source %s failed: %s", getattr(self.source, "name", "?"), e)
         finally:
             with self._cond:
                 self.ended = True
-                self._cond.notify_all()
+                self._ready.set()
+            self._ended.set()
 
     def _reconnect(self, error: BaseException) -> bool:
         """Reopen the source with doubling back-off; False if stopped or out of attempts."""
         name = getattr(self.source, "name", "?")
         pol = self.reconnect
-        self.source_lost, self.lost_since = True, self.clock()
+        self.source_lost, self.lost_since = True, self._now()
         self.last_source_error = f"{type(error).__name__}: {error}"
         log.error("source %s lost (%s); reconnecting", name, error)
         delay, attempts = pol.backoff_s, 0
         try:
-            while not self._stop.wait(delay):
+            while not self.clock.wait(self._stop, delay):
                 attempts += 1
                 self.reconnect_attempts += 1
                 try:
@@ -127,33 +135,38 @@ class LatestFrameGrabber:
                 self.reconnects += 1
                 self.stream_generation += 1
                 log.warning("source %s reconnected after %.1f s (%d attempts)", name,
-                            self.clock() - self.lost_since, attempts)
+                            self._now() - self.lost_since, attempts)
                 return True
             return False
         finally:
-            self.lost_s_total += self.clock() - self.lost_since
+            self.lost_s_total += self._now() - self.lost_since
             self.source_lost = False
 
     def take(self, timeout: float):
         """The newest frame not taken yet; None on timeout or when the source has ended
         (check ``ended``)."""
-        deadline = self.clock() + timeout
-        with self._cond:
-            while not self._fresh:
+        deadline = self._now() + timeout
+        while True:
+            with self._cond:
+                if self._fresh:
+                    self._fresh = False
+                    if not self.ended:
+                        self._ready.clear()
+                    self.taken += 1
+                    return self._latest
                 if self.ended:
                     return None
-                remaining = deadline - self.clock()
-                if remaining <= 0:
-                    return None
-                self._cond.wait(remaining)
-            self._fresh = False
-            self.taken += 1
-            return self._latest
+            remaining = deadline - self._now()
+            if remaining <= 0:
+                return None
+            self.clock.wait(self._ready, remaining)
 
     def close(self, timeout: float = 2.0) -> bool:
         """Stop reading; True if the thread ended within ``timeout`` (a read blocked inside a
         driver may outlive it; the thread is a daemon)."""
         self._stop.set()
         if self._thread.is_alive():
-            self._thread.join(timeout)
+            # through the clock: on a virtual clock the thread needs its turn to end
+            if self.clock.wait(self._ended, timeout):
+                self._thread.join(timeout)
         return not self._thread.is_alive()

@@ -64,7 +64,7 @@ class Pipeline(FramePolicy, RunReport):
         rt = cfg.runtime.realtime
         self.realtime = bool(source.is_live) if rt == "auto" else bool(rt)
         self.timing = RunTiming(self.rt.rate_hz, self.rt.timing_window, clock=clock.monotonic)
-        self.sw = Stopwatch(self.timing)
+        self.sw = Stopwatch(self.timing, perf=clock.perf)
         self._requests = ControlQueue()
         self._running = False
         self.control = None
@@ -93,7 +93,7 @@ class Pipeline(FramePolicy, RunReport):
 
     @classmethod
     def from_config(cls, cfg, request: RunRequest, notifier=None, stages: Optional[Stages] = None,
-                    source=None) -> "Pipeline":
+                    source=None, clock: Clock = REAL_CLOCK) -> "Pipeline":
         """Open the source, build (warm) the stages, open the outputs and the control socket."""
         if source is None:
             from edge_app.runtime.late_source import PendingSource, is_live_uri
@@ -127,7 +127,7 @@ class Pipeline(FramePolicy, RunReport):
             stages.close(cfg.runtime.worker_join_timeout_s)  # the target's worker threads
             source.close()
             raise
-        pipe = cls(cfg, stages, source, outputs, request, notifier)
+        pipe = cls(cfg, stages, source, outputs, request, notifier, clock=clock)
         if request.control_endpoint:
             from edge_app.runtime.control import ControlServer
 
@@ -264,8 +264,8 @@ class Pipeline(FramePolicy, RunReport):
         self._consecutive_errors = 0
         self._publish(frame, result)
         work_ms = (self.clock.perf() - t0) * 1000.0 + (capture_ms if capture_is_work else 0.0)
-        # the source stamps t_capture on the real monotonic clock
-        e2e = (time.monotonic() - frame.t_capture) * 1000.0 if frame.t_capture else None
+        # the source stamps t_capture on the monotonic clock (the loop's clock: a test's virtual one)
+        e2e = (self.clock.monotonic() - frame.t_capture) * 1000.0 if frame.t_capture else None
         self.timing.frame_done(work_ms, e2e, media_t=frame.t)
         if self.watchdog is not None:
             self.watchdog.frame_published()
@@ -339,12 +339,13 @@ class Pipeline(FramePolicy, RunReport):
         self._consecutive_errors = 0
         self.watchdog = None
         if self.notifier is not None:
-            self.watchdog = Watchdog(self.notifier, watchdog_interval_s(), self.rt.watchdog_fraction)
+            self.watchdog = Watchdog(self.notifier, watchdog_interval_s(), self.rt.watchdog_fraction,
+                                     clock=self.clock.monotonic)
         if self.realtime:
             pace = None if self.source.is_live else self.source.fps
             policy = ReconnectPolicy(self.rt.reconnect_backoff_s, self.rt.reconnect_max_backoff_s,
                                      self.rt.reconnect_max_attempts)
-            self.grabber = LatestFrameGrabber(self.source, pace_fps=pace, reconnect=policy).start()
+            self.grabber = LatestFrameGrabber(self.source, pace_fps=pace, reconnect=policy, clock=self.clock).start()
         self._last_log = self._last_status = self.clock.monotonic()
         if self.stages.probe is not None:
             self.stages.probe.start()

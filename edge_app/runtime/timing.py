@@ -217,10 +217,12 @@ class RunTiming:
 
 
 class Stopwatch:
-    """``with sw("detect"):`` adds the block's duration to a RunTiming and to ``last``."""
+    """``with sw("detect"):`` adds the block's duration (on ``perf``, the loop's clock) to a
+    RunTiming and to ``last``."""
 
-    def __init__(self, timing: RunTiming):
+    def __init__(self, timing: RunTiming, perf=time.perf_counter):
         self.timing = timing
+        self.perf = perf
         self.last: dict[str, float] = {}
 
     def start_frame(self) -> None:
@@ -241,9 +243,9 @@ class _Block:
         self.sw, self.stage = sw, stage
 
     def __enter__(self):
-        self.t0 = time.perf_counter()
+        self.t0 = self.sw.perf()
         return self
 
     def __exit__(self, *exc):
-        self.sw.record(self.stage, (time.perf_counter() - self.t0) * 1000.0)
+        self.sw.record(self.stage, (self.sw.perf() - self.t0) * 1000.0)
         return False
