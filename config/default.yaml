@@ -255,6 +255,7 @@ reid:
     person_height_m: 1.7  # plausibility without depth: box height (m) that converts pixels [source: anthropometry]
     calibration: true  # re-identify only a candidate whose descriptor is nearer the target's gallery than anyone else's by calib_margin [source: ours]
     calib_margin: 0.7  # calibration: cosine margin over the nearest other person [source: ours]
+    handover_close_margin: 0.1  # handover: an excluded track nearer than handover_clearance_m is tolerated when the new track's descriptor is at least this much nearer the target's gallery than anyone else's (needs calibration) [source: ours]
     handover_margin: -0.1  # calibration of a handover: the new track's descriptor may be at most this much (negative) nearer someone else's gallery than the target's (a guard against a tracker's id swap; the gate decides) [source: ours (set on PETS09-S2L1: 3 % of the true person's frames fall below)]
     centred: true  # calibration: remove the mean descriptor of everyone seen before the cosine [source: ours]
     gallery_size: 100  # calibration: descriptors kept of the target and of the others [source: ours]

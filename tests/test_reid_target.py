@@ -550,3 +550,28 @@ def test_no_handover_far_off_the_prediction_nor_after_the_target_walked_out_of_t
     newcomer = box_track(9, IMG[1] - 60.0, 0)
     out.step([newcomer], IMG, False, t=2.0, boxes=np.stack([newcomer.box]))
     assert out.state == LOST and out.rejected.get("handover_left_view", 0) >= 1
+
+
+def test_a_known_person_near_the_new_track_is_tolerated_only_when_the_new_track_looks_like_the_target():
+    """The excluded person walks 0.3 m from the target's new track: a handover only when the
+    new track's descriptor is nearer the target's gallery than the known person's by
+    handover_close_margin; a frame where the gate holds no one does not break the run."""
+    rng = np.random.default_rng(3)
+    base = rng.normal(0, 1, (2, 64)).astype(np.float32)
+    desc = lambda k: base[k] + rng.normal(0, 0.05, 64).astype(np.float32)   # noqa: E731
+    for looks, expect in ((0, REIDENTIFIED), (1, LOST)):
+        sm = TargetStateMachine(levers(calibration=True, handover_s=5.0, handover_frames=2,
+                                       handover_close_margin=0.1, handover_margin=-0.1, plausibility=False))
+        for j in range(6):
+            a, b = box_track(1, 100.0 + 20.0 * j, 0), box_track(2, 100.0 + 20.0 * j, 1)
+            b.box = b.box + np.array([0.0, 30.0, 0.0, 30.0])
+            if j == 0:
+                sm.select(1, [a, b])
+            sm.step([a, b], IMG, False, t=0.2 * j, descriptors=np.stack([desc(0), desc(1)]))
+        new, known = box_track(9, 300.0, 0), box_track(2, 300.0, 1)
+        known.box = known.box + np.array([0.0, 30.0, 0.0, 30.0])
+        d = lambda: np.stack([desc(looks), desc(1)])               # noqa: E731
+        sm.step([new, known], IMG, False, t=2.0, descriptors=d(), boxes=np.stack([new.box, known.box]))
+        sm.step([], IMG, False, t=2.2, boxes=np.zeros((0, 4)))   # nobody detected: the run goes on
+        sm.step([new, known], IMG, False, t=2.4, descriptors=d(), boxes=np.stack([new.box, known.box]))
+        assert sm.state == expect

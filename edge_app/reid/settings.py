@@ -137,6 +137,10 @@ class TargetSettings:
                               "gallery than anyone else's by calib_margin", source=OURS)
     calib_margin: float = param(0.7, "calibration: cosine margin over the nearest other person", min=-2.0,
                                 max=2.0, source=OURS)
+    handover_close_margin: float = param(0.1, "handover: an excluded track nearer than handover_clearance_m is "
+                                         "tolerated when the new track's descriptor is at least this much nearer "
+                                         "the target's gallery than anyone else's (needs calibration)",
+                                         min=-2.0, max=2.0, source=OURS)
     handover_margin: float = param(-0.1, "calibration of a handover: the new track's descriptor may be at most "
                                    "this much (negative) nearer someone else's gallery than the target's (a "
                                    "guard against a tracker's id swap; the gate decides)", min=-2.0, max=2.0,

@@ -218,13 +218,15 @@ class TargetStateMachine:
 
     def _handover(self, vis: dict, candidates: list, t, descriptors, boxes=None, image_shape=None) -> bool:
         """Within ``handover_s`` of the target's track ending, a new track is the target
-        (the tracker replaced its id; no model needed) when, in ``handover_frames`` frames in
-        a row, it is the only track inside the target's predicted gate that is not on the
-        exclusion list, the target did not walk out of the image (``exit_margin``), every
-        excluded track there stands at least ``handover_clearance_m``
-        farther from the prediction (a person known not to be the target, clearly off its
-        path), no detection that no track reports is there (a newcomer), and, with
-        calibration on, its appearance is not nearer anyone else seen (``handover_margin``)."""
+        (the tracker replaced its id; no model needed) when, in ``handover_frames`` frames
+        (a frame where the gate holds nobody does not break the run), it is the only track
+        inside the target's predicted gate that is not on the exclusion list, the target was
+        not last seen at the image border (``exit_margin``), every excluded track there (a
+        person known not to be the target) stands at least ``handover_clearance_m`` farther
+        from the prediction, unless the new track's appearance is nearer the target's
+        gallery than anyone else's by ``handover_close_margin``, no detection that no track
+        reports is there (a newcomer), and, with calibration on, its appearance is not
+        nearer anyone else seen by more than ``-handover_margin``."""
         ts = self.settings.target
         if not (ts.handover_s > 0 and t is not None and self.last_seen_t is not None
                 and t - self.last_seen_t <= ts.handover_s):
@@ -232,15 +234,24 @@ class TargetStateMachine:
         if self.evidence.left_view(image_shape, ts.exit_margin):
             self._reject("handover_left_view")   # a newcomer walks in where the target walked out
             return False
-        tid = self._handover_candidate(vis, candidates, t, boxes)
-        if tid is not None and ts.calibration:
-            m = self.evidence.appearance_margin(vis[tid], descriptors)
-            if m is None or m < ts.handover_margin:
-                self._reject("handover_appearance")
-                tid = None
-        n = self._handover_streak.get(tid, 0) + 1 if tid is not None else 0
-        self._handover_streak = {} if tid is None else {tid: n}
-        if tid is None or n < ts.handover_frames:
+        tid, crowded = self._handover_candidate(vis, candidates, t, boxes)
+        if tid is None:
+            if crowded is not None:               # the checks failed (not just an empty gate)
+                self._handover_streak = {}
+            return False
+        m = self.evidence.appearance_margin(vis[tid], descriptors) if ts.calibration else None
+        why = None
+        if ts.calibration and (m is None or m < ts.handover_margin):
+            why = "handover_appearance"
+        elif crowded and (m is None or m < ts.handover_close_margin):
+            why = "handover_ambiguous"
+        if why is not None:
+            self._reject(why)
+            self._handover_streak = {}
+            return False
+        n = self._handover_streak.get(tid, 0) + 1
+        self._handover_streak = {tid: n}
+        if n < ts.handover_frames:
             return False
         self.target_id, self.state, self.score = tid, REIDENTIFIED, None
         self.streak, self._handover_streak = {}, {}
@@ -248,26 +259,26 @@ class TargetStateMachine:
         self.handovers += 1
         return True
 
-    def _handover_candidate(self, vis: dict, candidates: list, t, boxes) -> Optional[int]:
-        """The one new track the gate holds this frame (see :meth:`_handover`), or None."""
+    def _handover_candidate(self, vis: dict, candidates: list, t, boxes) -> tuple:
+        """``(new track id, crowded)`` for the one new track the gate holds this frame
+        (crowded: an excluded track stands within ``handover_clearance_m`` of it);
+        ``(None, None)`` when the gate holds no one, ``(None, True)`` when it is ambiguous."""
         ev, ts = self.evidence, self.settings.target
         radius = ev.gate_radius(t)
         near = {i: d for i, tr in vis.items() if (d := ev.gate_distance(tr, t)) is not None and d <= radius}
         free = [i for i in near if i in candidates]
-        if len(free) != 1:
-            if len(free) > 1:
-                self._reject("handover_ambiguous")
-            return None
-        tid = free[0]
-        if any(d < near[tid] + ts.handover_clearance_m for i, d in near.items() if i != tid):
+        if len(free) > 1:
             self._reject("handover_ambiguous")
-            return None
+            return None, True
         if boxes is not None:   # detections no track reports yet (a new track is tentative) count too
             reported = {tr.det_index for tr in vis.values()}
             if any(ev.predicted_gate(_Box(b), t) for k, b in enumerate(boxes) if k not in reported):
                 self._reject("handover_ambiguous")
-                return None
-        return tid
+                return None, True
+        if not free:
+            return None, None
+        tid = free[0]
+        return tid, any(d < near[tid] + ts.handover_clearance_m for i, d in near.items() if i != tid)
 
     def _reject(self, why: str) -> None:
         self.rejected[why] = self.rejected.get(why, 0) + 1
