@@ -136,6 +136,9 @@ tracking:
     gate_probability: 0.95  # chi-square quantile gating the box Mahalanobis distance (4 dof; 0.95 -> 9.4877) [source: DeepSORT paper]
     max_iou_distance: 0.7  # IoU stage: max 1 - IoU to match [source: DeepSORT code]
     gallery_budget: 100  # descriptors kept per track (oldest dropped) [source: DeepSORT code (nn_budget)]
+    report_coasting_s: 0.0  # a confirmed track unmatched for at most this long is still reported, on its predicted box (det_index None), bridging single missed detections (whole frames: round(report_coasting_s / frame period)); 0: only matched tracks are reported [source: DeepSORT code (matched tracks only)]
+    birth_quantile: 0.0  # an unmatched detection starts a track only at or above this quantile of the scores seen since reset (0: every detection, DeepSORT's rule); a quantile, not a score, so it means the same with any detector's scale [source: DeepSORT code (every detection)]
+    birth_min_count: 50  # scores to see before birth_quantile applies (until then every detection may start a track) [source: ours]
     std_weight_position: 0.05  # process/measurement noise, fraction of box height [source: DeepSORT Kalman filter]
     std_weight_velocity: 0.00625  # velocity process noise, fraction of box height [source: DeepSORT Kalman filter]
   # camera-frame person positions from depth + keypoints

@@ -467,13 +467,15 @@ PERTURB = {
                   "std_weight_velocity": 0.1, "frame_period_s": 0.04},
     "appearance": {"max_age_s": 0.4, "frame_period_s": 1.0, "n_init": 1, "max_cosine_distance": 0.05, "gate_probability": 0.9999,
                    "max_iou_distance": 0.3, "gallery_budget": 1, "std_weight_position": 0.2,
-                   "std_weight_velocity": 0.1},
+                   "std_weight_velocity": 0.1, "birth_quantile": 0.5, "birth_min_count": 300,
+                   "report_coasting_s": 0.6},
 }
 
 
 # Keys that act only in a mode: perturbed (and compared) with that mode on.
 MODE_OF = {"bytetrack": {k: {"threshold_scale": "quantile"}
-                         for k in ("high_quantile", "new_track_quantile", "quantile_min_count")}}
+                         for k in ("high_quantile", "new_track_quantile", "quantile_min_count")},
+           "appearance": {"birth_min_count": {"birth_quantile": 0.5}}}
 
 
 def test_every_config_key_changes_behaviour(name):
@@ -583,3 +585,50 @@ def test_bytetrack_quantile_thresholds_do_not_depend_on_the_score_scale():
     quantile = settings_for("bytetrack", fuse_score=False, threshold_scale="quantile", quantile_min_count=1)
     assert run(quantile, squeezed) == run(quantile, frames)
     assert sum(map(len, run(quantile, frames))) > 50
+
+
+def test_appearance_birth_quantile_starts_tracks_only_from_the_higher_scores():
+    """A person detected at 0.8-0.9 from frame 0 and one entering at frame 3 at 0.2 (the
+    lowest scores of the run): with birth_quantile 0.5 only the first gets a track; a
+    low-score detection still continues the first person's track; without the rule both do."""
+    rng = np.random.default_rng(1)
+    looks = unit(rng, 2)
+
+    def frame(f):
+        b, sc, e = [box(400 - 2 * f, 200)], [0.8 + 0.01 * (f % 5)], [looks[1]]
+        if f >= 8:
+            sc[0] = 0.25  # the tracked person's detection drops to a low score: still tracked
+        if f >= 3:
+            b, sc, e = b + [box(100 + 2 * f, 200)], sc + [0.2], e + [looks[0]]
+        return dets(f, b, sc, e)
+
+    tr = make_tracker(settings_for("appearance", birth_quantile=0.5, birth_min_count=3, n_init=1))
+    reported = [sorted(t.det_index for t in tr.update(frame(f))) for f in range(12)]
+    assert all(r == [0] for r in reported), reported
+    plain = make_tracker(settings_for("appearance", n_init=1))
+    reported = [sorted(t.det_index for t in plain.update(frame(f))) for f in range(12)]
+    assert reported[-1] == [0, 1]
+
+
+def test_appearance_reports_a_confirmed_track_on_its_prediction_for_report_coasting_s():
+    """A person walking right is missed in frames 5 and 6 (and 9-12): with report_coasting_s
+    0.4 at 5 Hz (2 frames) the track is reported on its prediction (det_index None, the box
+    ahead of the last detection, same id) in frames 5-6 and 9-10, not in 11-12."""
+    rng = np.random.default_rng(2)
+    look = unit(rng, 1)
+    tr = make_tracker(settings_for("appearance", report_coasting_s=0.4))
+    out = []
+    for f in range(14):
+        seen = f not in (5, 6, 9, 10, 11, 12)
+        d = dets(f, [box(100 + 10 * f, 200)] if seen else np.zeros((0, 4)), None, look if seen else None)
+        out.append(tr.update(d, Frame(index=f, t=f * 0.2, bgr=None)))
+    ids = {t.id for o in out for t in o}
+    assert len(ids) == 1
+    for f in (5, 6, 9, 10):
+        (t,) = out[f]
+        assert t.det_index is None and t.time_since_update > 0
+        assert abs((t.box[0] + t.box[2]) / 2 - (100 + 10 * f)) < 6
+    assert out[11] == [] and out[12] == [] and out[13][0].det_index == 0
+    plain = make_tracker(settings_for("appearance"))
+    assert [len(plain.update(dets(f, [box(100 + 10 * f, 200)] if f != 5 else np.zeros((0, 4)), None,
+                                  look if f != 5 else None))) for f in range(7)][5] == 0

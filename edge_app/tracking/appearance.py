@@ -12,10 +12,13 @@ tracks x detections):
 2. IoU matching (``1 - IoU <= max_iou_distance``) of the rest against tentative tracks and
    tracks missed only in the last frame.
 
-New tracks are tentative until ``n_init`` hits (a tentative track that misses is deleted);
+Unmatched detections start tracks (with ``birth_quantile`` > 0 only those scoring at or
+above that quantile of the scores seen, a rule free of the detector's score scale; the
+others can only continue a track). New tracks are tentative until ``n_init`` hits (a tentative track that misses is deleted);
 confirmed tracks are deleted after ``max_age_s`` seconds without a match (A_max: the fewest
 whole frames of the frame clock lasting that long). Reported: confirmed
-tracks matched this frame, with ``Track.embedding`` = the gallery descriptor that best
+tracks matched this frame (and, with ``report_coasting_s``, confirmed tracks coasting that
+long, on their prediction), with ``Track.embedding`` = the gallery descriptor that best
 matches this frame's descriptor. Without descriptors (``detections.embeddings`` is None)
 the cascade uses ``1 - IoU`` (still Mahalanobis-gated), i.e. motion only. The lifecycle is
 :class:`~edge_app.tracking.engine.TrackerEngine`'s.
@@ -30,8 +33,9 @@ import numpy as np
 from edge_app.tracking.assignment import chi2_gate, iou_matrix
 from edge_app.tracking.boxes import xyah_to_xyxy, xyxy_to_xyah
 from edge_app.tracking.engine import FrameContext, Rule, Stage, TrackerEngine
-from edge_app.tracking.frame_clock import frames_lasting
+from edge_app.tracking.frame_clock import frames_in, frames_lasting
 from edge_app.tracking.gallery import Gallery
+from edge_app.tracking.score_scale import ScoreQuantiles
 from edge_app.tracking.settings import AppearanceSettings
 from edge_app.tracking.track_store import TrackRecord, make_track
 from edge_app.tracking.xyah_filter import XyahFilter
@@ -66,7 +70,13 @@ class AppearanceTracker(TrackerEngine):
                 return r.gallery.stored() if r.gallery is not None else np.zeros((0, 0), np.float32)
         raise KeyError(f"no live track with id {track_id}")
 
+    def reset(self):
+        super().reset()
+        self._scale = ScoreQuantiles()
+
     def _context(self, detections, boxes, dt) -> AppearanceFrame:
+        if self.settings.birth_quantile > 0:
+            self._scale.add(detections.scores)
         emb = None if detections.embeddings is None else np.asarray(detections.embeddings, np.float32)
         return AppearanceFrame(detections, boxes, dt, self._frame_count, emb=emb, xyah=xyxy_to_xyah(boxes))
 
@@ -113,6 +123,9 @@ class AppearanceTracker(TrackerEngine):
         if ctx.emb is not None:
             self._remember(r, ctx.emb[det])
 
+    def _coast_report_frames(self, ctx: AppearanceFrame) -> int:
+        return frames_in(self.settings.report_coasting_s, ctx.dt)
+
     def max_age_frames(self, ctx: AppearanceFrame) -> int:
         return frames_lasting(self.settings.max_age_s, ctx.dt)
 
@@ -123,6 +136,13 @@ class AppearanceTracker(TrackerEngine):
         stored = r.gallery.view()
         r.embedding = stored[int(np.argmax(stored @ v))].copy() if r.gallery.count else v.copy()
         r.gallery.add(v)
+
+    def _birth_rows(self, ctx: AppearanceFrame, unmatched: np.ndarray) -> np.ndarray:
+        s = self.settings
+        if s.birth_quantile <= 0:
+            return unmatched
+        floor = self._scale.threshold(s.birth_quantile, 0.0, s.birth_min_count)
+        return unmatched[np.asarray(ctx.detections.scores)[unmatched] >= floor]
 
     def _initiate(self, ctx: AppearanceFrame, rows: np.ndarray):
         return self.filter.initiate(xyxy_to_xyah(ctx.boxes[rows]))

@@ -21,7 +21,8 @@ dropped); the stages; correct the matched tracks and mark them; confirmation of 
 track; deletion (``time_since_update > max_age_frames``, and a tentative track that missed
 when ``drop_tentative_on_miss``); birth of the detections ``_birth_rows`` picks; ids for
 newly confirmed tracks when ``ids_at_confirmation``; states; reporting (matched this frame
-and confirmed, or every matched track while ``_report_all_matched``), in store order.
+and confirmed, or every matched track while ``_report_all_matched``; a confirmed track
+coasting at most ``_coast_report_frames`` frames, on its prediction), in store order.
 """
 from __future__ import annotations
 
@@ -156,6 +157,11 @@ class TrackerEngine(abc.ABC):
     def _report_all_matched(self, ctx: FrameContext) -> bool:
         return False
 
+    def _coast_report_frames(self, ctx: FrameContext) -> int:
+        """A confirmed track unmatched for at most this many frames is reported on its
+        prediction (``det_index`` None); 0: only matched tracks are reported."""
+        return 0
+
     @abc.abstractmethod
     def _boxes(self, mean: np.ndarray) -> np.ndarray:
         """``[x1, y1, x2, y2]`` boxes of Kalman means ``[K, n]``."""
@@ -228,6 +234,8 @@ class TrackerEngine(abc.ABC):
     def _report(self, ctx: FrameContext) -> list[Track]:
         st = self._store
         everyone = self._report_all_matched(ctx)
+        coast = self._coast_report_frames(ctx)
         boxes = self._boxes(st.mean)
         return [self._track(ctx, i, r, boxes[i]) for i, r in enumerate(st.records)
-                if r.time_since_update == 0 and (r.confirmed or everyone)]
+                if (r.time_since_update == 0 and (r.confirmed or everyone))
+                or (r.confirmed and 0 < r.time_since_update <= coast)]

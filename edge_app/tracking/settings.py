@@ -128,6 +128,17 @@ class AppearanceSettings:
                                     source="DeepSORT code")
     gallery_budget: int = param(100, "descriptors kept per track (oldest dropped)", min=1,
                                 source="DeepSORT code (nn_budget)")
+    report_coasting_s: float = param(0.0, "a confirmed track unmatched for at most this long is still reported, "
+                                     "on its predicted box (det_index None), bridging single missed "
+                                     "detections (whole frames: round(report_coasting_s / frame period)); "
+                                     "0: only matched tracks are reported", min=0.0,
+                                     source="DeepSORT code (matched tracks only)")
+    birth_quantile: float = param(0.0, "an unmatched detection starts a track only at or above this quantile "
+                                  "of the scores seen since reset (0: every detection, DeepSORT's rule); a "
+                                  "quantile, not a score, so it means the same with any detector's scale",
+                                  min=0.0, max=1.0, source="DeepSORT code (every detection)")
+    birth_min_count: int = param(50, "scores to see before birth_quantile applies (until then every "
+                                 "detection may start a track)", min=1, source="ours")
     std_weight_position: float = param(1.0 / 20, "process/measurement noise, fraction of box height",
                                        min=0.0, source="DeepSORT Kalman filter")
     std_weight_velocity: float = param(1.0 / 160, "velocity process noise, fraction of box height",
