@@ -189,7 +189,13 @@ def track_stage(settings: dict, seqs: list) -> None:
                      "trackers": {k: score_sequences(v) for k, v in per_tracker.items()}}
     meta = {"boxmot": tb.boxmot_factories(25.0)[1], "sort_reference": bool(tb._sort_reference()),
             "load": list(os.getloadavg())}
-    (CACHE / "track.json").write_text(json.dumps({"meta": meta, "settings": out}, indent=1))
+    path = CACHE / "track.json"
+    done = json.loads(path.read_text()) if path.exists() else {"settings": {}}
+    for name in out:                                  # settings run separately (--only) accumulate
+        done["settings"].pop(name, None)
+    meta["load_per_setting"] = {**done.get("meta", {}).get("load_per_setting", {}),
+                                **{name: meta["load"] for name in out}}
+    path.write_text(json.dumps({"meta": meta, "settings": {**done["settings"], **out}}, indent=1))
     print(f"wrote {CACHE / 'track.json'}")
 
 

@@ -45,6 +45,8 @@ GRIDS = {
     # (absolute thresholds) is added to the points
     "3": {"bytetrack": {"threshold_scale": ["quantile"], "high_quantile": [0.02, 0.05, 0.1],
                         "new_track_quantile": [0.1, 0.2, 0.3, 0.4, 0.5]}},
+    # grid 4: reporting a confirmed track on its prediction through short misses
+    "4": {"bytetrack": {"threshold_scale": ["absolute", "quantile"], "report_coasting_s": [0.0, 0.1, 0.2, 0.3]}},
 }
 SECTION = {"bytetrack": "bytetrack", "depth_sort": "depth_sort"}
 

@@ -110,6 +110,7 @@ tracking:
     high_quantile: 0.05  # quantile mode: detections at or above this quantile of the scores seen enter the first association [source: ours (leave-one-sequence-out, nine MOT15 det.txt)]
     new_track_quantile: 0.3  # quantile mode: an unmatched detection starts a track at or above this quantile of the scores seen [source: ours (leave-one-sequence-out, nine MOT15 det.txt)]
     quantile_min_count: 50  # quantile mode: scores to see before quantiles replace the absolute thresholds [source: ours]
+    report_coasting_s: 0.0  # a confirmed track unmatched for at most this long is still reported, on its predicted box (det_index None; whole frames: round(report_coasting_s / frame period)); 0: only matched tracks are reported [source: ByteTrack code (tracked tracks only)]
     fuse_score: true  # first association uses IoU x detection score [source: ByteTrack code (MOT17 setting)]
     max_lost_s: 1.0  # seconds a lost track is kept for re-association (whole frames: round(max_lost_s / frame period); 5 frames at 5 Hz) [source: ByteTrack track_buffer 30 frames at 30 fps, scaled by frame_rate / 30]
     frame_period_s: 0.2  # seconds per frame when frames carry no time stamps [source: main loop rate (5 Hz)]

@@ -463,7 +463,7 @@ PERTURB = {
                   "first_iou_threshold": 0.6, "second_iou_threshold": 0.95, "unconfirmed_iou_threshold": 0.7,
                   "fuse_score": False, "max_lost_s": 0.4, "std_weight_position": 0.2,
                   "threshold_scale": "quantile", "high_quantile": 0.5, "new_track_quantile": 0.8,
-                  "quantile_min_count": 400,
+                  "quantile_min_count": 400, "report_coasting_s": 0.4,
                   "std_weight_velocity": 0.1, "frame_period_s": 0.04},
     "appearance": {"max_age_s": 0.4, "frame_period_s": 1.0, "n_init": 1, "max_cosine_distance": 0.05, "gate_probability": 0.9999,
                    "max_iou_distance": 0.3, "gallery_budget": 1, "std_weight_position": 0.2,

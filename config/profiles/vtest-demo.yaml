@@ -20,12 +20,13 @@ export:
 tracking:
   tracker: appearance
   appearance:
-    # Chosen on PETS09-S2L1 with this profile's detections (in-sample there) and checked on
-    # TUD-Campus with the same detector, where each also helps or is neutral
-    # (bench/results/realvideo.md, "demo" setting):
+    # The first three chosen on PETS09-S2L1 with this profile's detections (in-sample there),
+    # checked on TUD-Campus with the same detector; with birth_quantile (not chosen on either)
+    # the setting holds on both (bench/results/realvideo.md, "demo" setting):
     max_cosine_distance: 0.3  # DeepSORT's 0.2 was set for its own CNN; our MobileNetV2 descriptor's same-person distances spread wider
     max_age_s: 3.0            # people in this crowd stay hidden longer than 1.5 s
     report_coasting_s: 0.3    # bridge 1-2 missed detections (7 fps) on the prediction
+    birth_quantile: 0.3       # tracks start from the upper 70 % of the scores seen (0.3 chosen on MOT15 det.txt for bytetrack, not here)
 source:
   video_fps: 7            # vtest.avi is PETS09-S2L1, recorded at 7 fps (its seqinfo.ini); the file says 10
 runtime:

@@ -105,6 +105,9 @@ class ByteTracker(TrackerEngine):
     def _is_confirmed(self, ctx: ByteFrame, rec: TrackRecord) -> bool:
         return rec.confirmed or rec.time_since_update == 0   # confirmed by its first match
 
+    def _coast_report_frames(self, ctx: ByteFrame) -> int:
+        return frames_in(self.settings.report_coasting_s, ctx.dt)
+
     def max_age_frames(self, ctx: ByteFrame) -> int:
         return frames_in(self.settings.max_lost_s, ctx.dt)
 

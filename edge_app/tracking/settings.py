@@ -47,6 +47,10 @@ class ByteTrackSettings:
                                       source="ours (leave-one-sequence-out, nine MOT15 det.txt)")
     quantile_min_count: int = param(50, "quantile mode: scores to see before quantiles replace the absolute "
                                     "thresholds", min=1, source="ours")
+    report_coasting_s: float = param(0.0, "a confirmed track unmatched for at most this long is still reported, "
+                                     "on its predicted box (det_index None; whole frames: round(report_coasting_s / "
+                                     "frame period)); 0: only matched tracks are reported", min=0.0,
+                                     source="ByteTrack code (tracked tracks only)")
     fuse_score: bool = param(True, "first association uses IoU x detection score",
                              source="ByteTrack code (MOT17 setting)")
     max_lost_s: float = param(1.0, "seconds a lost track is kept for re-association (whole frames: "
