@@ -66,6 +66,7 @@ OLD_COUNTS = "REGROUP, crowd fix only (old frame counts at 2.5 Hz)"
 OLD_COUNT_PARAMS = {"crowd.history_s": 4.0, "track.n_init_s": 1.2, "track.max_age_s": 40.0}
 JOIN = "REGROUP, crowd newcomers join (the earlier rule)"
 CROWD_OFF = "REGROUP, crowd rule off (eta never reached)"
+GUARD = "REGROUP, motion needs a shared member (opt-in identity guard)"
 
 
 def with_params(settings, params: dict):
@@ -164,6 +165,7 @@ def table_one(run: Runner) -> dict:
                       ("regroup", OLD_COUNTS, OLD_COUNT_PARAMS, ""),
                       ("regroup", JOIN, {"crowd.newcomers": "join"}, ""),
                       ("regroup", CROWD_OFF, {"crowd.eta": 1000}, ""),
+                      ("regroup", GUARD, {"track.motion_needs_member": True}, ""),
                       ("regroup", "REGROUP on SORT person tracks", {}, "sort")]
             for method, label, params, tracker in cases:
                 f = run.full(scene, method, camera, params, tracker)
@@ -396,11 +398,12 @@ def render_markdown(r: dict) -> str:
               "'crowd fix only': the new crowd history with 4c49bfc's frame counts at 2.5 Hz (T 4 s, n_init "
               "1.2 s, A_max 40 s), so the two fixes' shares show. 'newcomers join': the crowd rule as first "
               "fixed (a person without a group-track id joins the kept group its mates hold); 'crowd off': "
-              "eta never reached.", "",
+              "eta never reached. 'guard': track.motion_needs_member on (a confirmed track is continued by "
+              "motion only with a group that shares a member; MOTA / IDF1 shown, off by default).", "",
               "| scene | camera | person tracks | MOTA before | MOTA crowd fix only | MOTA newcomers join | "
-              "MOTA crowd off | MOTA after | after - before | FP before / after | FN before / after | "
+              "MOTA crowd off | MOTA guard | IDF1 guard | MOTA after | after - before | FP before / after | FN before / after | "
               "IDsw before / after | IDF1 before / after | F1 before | F1 after |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for key, b in r["before"]["rows"].items():
             scene, cam, pt = key.split("/")
             label = "REGROUP" if pt == "true ids" else "REGROUP on SORT person tracks"
@@ -408,9 +411,11 @@ def render_markdown(r: dict) -> str:
             if a is None:
                 continue
             alt = {lab: r["table1"].get(f"{scene}/{cam}/{lab}") if pt == "true ids" else None
-                   for lab in (OLD_COUNTS, JOIN, CROWD_OFF)}
+                   for lab in (OLD_COUNTS, JOIN, CROWD_OFF, GUARD)}
+            g = alt[GUARD]
             L.append(f"| {scene} | {cam} | {pt} | {b['mot']['MOTA']:.3f} | "
                      + " | ".join(_fmt(v["MOTA"]) if v else "-" for v in alt.values())
+                     + f" | {_fmt(g['IDF1']) if g else '-'}"
                      + f" | {a['MOTA']:.3f} | {a['MOTA'] - b['mot']['MOTA']:+.3f} | {b['mot']['FP']} / {a['FP']} | "
                      f"{b['mot']['FN']} / {a['FN']} | {b['mot']['IDs']} / {a['IDsw']} | {b['mot']['IDF1']:.3f} / "
                      f"{_fmt(a['IDF1'])} | {b['f1_23']:.3f} | {a['F1']:.3f} |")

@@ -191,6 +191,7 @@ groups:
     gallery_budget: 100  # group appearance descriptors kept per track [source: REGROUP authors' code (UCSD-RHC-Lab/regroup-hri) (nn_budget)]
     member_matching: true  # match groups that share members first (keeps ids when a member joins or leaves); bench/groups.md has the ablation [source: ours (not in the paper)]
     min_member_overlap: 0.5  # member Jaccard index needed for that first stage [source: ours]
+    motion_needs_member: false  # a confirmed group track is continued by the motion stage only with a group that shares a member with it (no take-over of a new group by a coasting track: IDF1 up, MOTA down, since MOTA does not count such a transfer); bench/groups.md has the ablation [source: ours (not in the paper)]
     std_weight_position: 0.05  # Kalman position noise, fraction of box height, per frame of noise_period_s (scaled to the frame period) [source: DeepSORT kalman_filter]
     std_weight_velocity: 0.00625  # Kalman velocity noise, fraction of box height per frame, per frame of noise_period_s (scaled to the frame period) [source: DeepSORT kalman_filter]
     noise_period_s: 0.05  # the frame period the two noise weights are set for [source: REGROUP paper (Taylor & Riek, HRI 2022) (20 fps)]

@@ -317,6 +317,41 @@ def test_group_track_lives_a_max_seconds(settings):
         assert tracker.tracks == [], period
 
 
+def _a_new_pair_where_a_pair_left(tracker, period=0.4):
+    """zara01's pattern at 2.5 Hz: pair {1, 2} walks, is lost for 2 frames, and pair {3, 4}
+    (nobody of the first) is seen where the coasting track predicts {1, 2}."""
+    for k in range(3):
+        tracker.update([[1, 2]], [person(1, 100 + 10 * k), person(2, 150 + 10 * k)], period_s=period)
+    for _ in range(2):
+        tracker.update([], [], period_s=period)
+    return [tracker.update([[3, 4]], [person(3, 150 + 10 * k), person(4, 200 + 10 * k)], period_s=period)
+            for k in range(5, 7)]
+
+
+def test_a_coasting_track_may_take_over_a_new_pair_by_default(settings):
+    """The default (the figures' tracker): the coasting confirmed track 1 takes the new pair at its
+    first frame (the identity error that MOTA does not count)."""
+    first, second = _a_new_pair_where_a_pair_left(GroupTracker(settings))
+    assert [(g.id, g.members) for g in first] == [(1, [3, 4])]
+
+
+def test_motion_needs_a_shared_member_keeps_a_coasting_track_off_a_new_pair(settings):
+    """motion_needs_member: the new pair starts its own track (tentative at its first frame,
+    confirmed at its second as any new group), and track 1 keeps coasting for {1, 2}."""
+    tracker = GroupTracker(with_track(settings, motion_needs_member=True))
+    first, second = _a_new_pair_where_a_pair_left(tracker)
+    assert first == [] and [(g.id, g.members) for g in second] == [(2, [3, 4])]
+    assert sorted((t.id, t.confirmed, sorted(t.members)) for t in tracker.tracks) == \
+        [(1, True, [1, 2]), (2, True, [3, 4])]
+    # a member in common is still enough for the motion stage (member stage off to show it)
+    tracker = GroupTracker(with_track(settings, motion_needs_member=True, member_matching=False))
+    for k in range(3):
+        tracker.update([[1, 2]], [person(1, 100 + 10 * k), person(2, 150 + 10 * k)], period_s=0.4)
+    tracker.update([], [], period_s=0.4)
+    out = tracker.update([[2, 5]], [person(2, 180), person(5, 230)], period_s=0.4)
+    assert [(g.id, g.members) for g in out] == [(1, [2, 5])]
+
+
 def test_kalman_noise_follows_elapsed_time(settings):
     """DeepSORT's weights are per frame at 20 fps. A second of coasting leaves the same
     velocity uncertainty at 5 Hz as at 20 fps, and about the same position uncertainty;

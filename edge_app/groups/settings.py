@@ -115,6 +115,11 @@ class GroupTrackSettings:
                                   source="ours (not in the paper)")
     min_member_overlap: float = param(0.5, "member Jaccard index needed for that first stage",
                                       min=0.0, max=1.0, source="ours")
+    motion_needs_member: bool = param(False, "a confirmed group track is continued by the motion "
+                                      "stage only with a group that shares a member with it (no take-over "
+                                      "of a new group by a coasting track: IDF1 up, MOTA down, since MOTA "
+                                      "does not count such a transfer); bench/groups.md has the ablation",
+                                      source="ours (not in the paper)")
     std_weight_position: float = param(1.0 / 20, "Kalman position noise, fraction of box height, per "
                                        "frame of noise_period_s (scaled to the frame period)",
                                        min=0.0, source="DeepSORT kalman_filter")

@@ -18,7 +18,8 @@ Association (REGROUP Eq. 2/7/9 read as written, DeepSORT's order):
    group descriptor's smallest cosine distance to the track's gallery (Eq. 9), admitted
    within tau2 and the chi-square Mahalanobis gate on the union box;
 3. motion: the rest (confirmed by time since update, then tentative) by the squared
-   Mahalanobis distance, gated.
+   Mahalanobis distance, gated; with ``track.motion_needs_member`` (ours, off by default) a
+   confirmed track only continues with a group that shares a member with it.
 
 Group descriptor (Eq. 7): the sum of this frame's member descriptors (``descriptors`` rows
 of each member's ``det_index``), L2-normalised; a pair without descriptors on either side
@@ -217,7 +218,7 @@ class GroupTracker:
         confirmed = np.array([t.confirmed for t in self.tracks], bool)
         since = np.array([t.time_since_update for t in self.tracks])
         levels = sorted(set(since[confirmed].tolist()))
-        for cost, limit in ((self._appearance_cost, self.s.max_cosine_distance), (self._motion_cost, self.gate)):
+        for cost, limit in ((self._appearance_cost, self.s.max_cosine_distance), (self._confirmed_motion_cost, self.gate)):
             stages += [Stage(confirmed & (since == level), every_d, lambda t, d, c=cost: c(t, d, dets), limited, limit)
                        for level in levels]
         stages.append(Stage(~confirmed, every_d, lambda t, d: self._motion_cost(t, d, dets), limited, self.gate))
@@ -262,6 +263,16 @@ class GroupTracker:
     def _motion_cost(self, track_idx, det_idx, dets):
         cost = np.array([self._gated(ti, det_idx, dets) for ti in track_idx])
         return cost, cost <= self.gate
+
+    def _confirmed_motion_cost(self, track_idx, det_idx, dets):
+        """Motion for confirmed tracks; with ``motion_needs_member`` a pair that shares no
+        member is infeasible (the track would be handed to another group of people)."""
+        cost, feasible = self._motion_cost(track_idx, det_idx, dets)
+        if self.s.motion_needs_member:
+            shares = np.array([[bool(self.tracks[ti].members & set(dets[di][0])) for di in det_idx]
+                               for ti in track_idx], bool).reshape(cost.shape)
+            feasible &= shares
+        return cost, feasible
 
 
 def group_descriptor(members: Sequence[Track], descriptors: Optional[np.ndarray]) -> Optional[np.ndarray]:
