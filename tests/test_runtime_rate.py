@@ -165,6 +165,46 @@ def test_frames_a_live_loop_drops_are_counted_and_reported_in_one_line(tmp_path,
                      "(its queue was full: the writer fell behind)"]
 
 
+class Slow(ThreadedOutput):
+    name = "slow"
+
+    def __init__(self, delay, path):
+        self.delay, self.path = delay, path
+        self.gate = threading.Event()
+        self.seen = []
+        super().__init__(queue_size=64)
+
+    def _write(self, record, image):
+        self.gate.wait(30.0)
+        time.sleep(self.delay)
+        self.seen.append(record["frame"])
+
+
+def test_close_waits_for_a_slow_writer_that_makes_progress(tmp_path):
+    """A starved encoder (niced, busy CPU) takes longer than the close timeout in all, but
+    writes a frame every few tens of ms: close waits for it; nothing is left unwritten."""
+    s = Slow(0.04, tmp_path / "x")
+    for i in range(20):
+        s.submit(_record(i), wait_s=1.0)
+    s.gate.set()
+    stats = close_outputs([s], 0.3)["slow"]                  # 20 x 40 ms > 0.3 s
+    assert stats == dict(stats, written=20, dropped=0, unwritten=0, closed_cleanly=True)
+    assert s.seen == list(range(20))
+
+
+def test_a_writer_that_stops_making_progress_is_given_up_and_its_frames_reported(tmp_path, caplog):
+    s = Slow(0.0, tmp_path / "annotated.webm")               # the gate stays shut: no progress
+    for i in range(5):
+        s.submit(_record(i), wait_s=1.0)
+    with caplog.at_level(logging.WARNING, logger="edge_app.runtime.outputs"):
+        stats = close_outputs([s], 0.3)["slow"]
+    s.gate.set()
+    assert not stats["closed_cleanly"] and stats["written"] == 0 and stats["unwritten"] >= 4
+    assert [r.getMessage() for r in caplog.records] == [
+        f"slow ({tmp_path / 'annotated.webm'}): closing gave up (the writer made no progress for 0.3 s); "
+        f"{stats['unwritten']} queued frames not written"]
+
+
 # ------------------------------------------------------------------------ ONNX Runtime sessions
 
 

@@ -95,12 +95,15 @@ def place_band(foot_rows: np.ndarray, heights: np.ndarray, frame_w: int, frame_h
     # the graph holds height / nominal frame rows at its nominal scale: a taller band would be
     # letterboxed smaller and lose the pixels it is for, so it keeps the rows nearest the floor
     # (the people just too small for the full pass, the nearest of the small ones)
-    top = max(far_top, bottom - band.height / nominal)
+    # (two rows short of it: the letterbox then keeps the exact width-bound scale; an exact fill
+    # rounds the width to one pixel short, and the band's scores dropped by ~0.15 with it)
+    rows = float(np.floor(band.height / nominal) - 2)
+    top = max(far_top, bottom - rows)
     if bottom - top < min_px:
         return None, f"the rows where people are small ({top:.0f}-{bottom:.0f}) lie outside the frame"
     why = (f"{n} people, height = {fit.slope:.3f} x (foot row - {fit.horizon:.0f}); floor {floor_px:.0f} px "
            f"at row {bottom:.0f}, a {min_px:.0f} px person's head at row {far_top:.0f}"
-           + ("" if top == far_top else f", {band.height / nominal:.0f} rows at the graph's {nominal:.2f}x: "
+           + ("" if top == far_top else f", {rows:.0f} rows at the graph's {nominal:.2f}x: "
               f"from row {top:.0f}"))
     return (top / frame_h, bottom / frame_h), why
 

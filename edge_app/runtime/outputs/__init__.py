@@ -89,9 +89,11 @@ def close_outputs(outputs: list, timeout: float) -> dict:
         ok = o.close(timeout)
         s = o.stats()
         s["closed_cleanly"] = ok
+        s["unwritten"] = 0 if ok else s.get("lag", 0)   # still queued when closing gave up
         stats[o.name] = s
+        where = getattr(o, "path", None)
+        name = f"{o.name} ({where})" if where else o.name
         if s.get("dropped"):
-            where = getattr(o, "path", None)
-            log.warning("%s%s: %d of %d frames dropped (its queue was full: the writer fell behind)",
-                        o.name, f" ({where})" if where else "", s["dropped"], s["dropped"] + s.get("written", 0))
+            log.warning("%s: %d of %d frames dropped (its queue was full: the writer fell behind)",
+                        name, s["dropped"], s["dropped"] + s.get("written", 0) + s["unwritten"])
     return stats

@@ -55,9 +55,28 @@ class ThreadedOutput:
 
     def renice(self, n: int) -> bool:
         """Run the writer thread ``n`` nicer than the loop (runtime.background_nice)."""
+        import os
+
         from edge_app.runtime.worker_threads import renice_thread
 
+        try:
+            self._base_nice = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+        except (AttributeError, OSError):
+            self._base_nice = None
         return renice_thread(self._thread, n)
+
+    def _restore_priority(self) -> None:
+        """Back to the loop's priority for the final flush (needs CAP_SYS_NICE or RLIMIT_NICE;
+        without them the writer stays nicer and close() waits on its progress)."""
+        import os
+
+        base = getattr(self, "_base_nice", None)
+        if base is None or not self._thread.is_alive() or self._thread.native_id is None:
+            return
+        try:
+            os.setpriority(os.PRIO_PROCESS, self._thread.native_id, base)
+        except OSError:
+            pass
 
     @property
     def lag(self) -> int:
@@ -99,9 +118,12 @@ class ThreadedOutput:
             log.error("%s: %s failed: %s", self.name, fn.__name__, e)
 
     def close(self, timeout: float = 5.0) -> bool:
-        """Write what is queued, close the sink; True if that finished within ``timeout``."""
+        """Write what is queued, close the sink; True if that finished. It waits as long as the
+        writer makes progress (a slow encoder on a busy CPU still finishes its file) and gives
+        up after ``timeout`` seconds without a frame written."""
         if not self._closed:
             self._closed = True
+            self._restore_priority()   # the loop is done: nothing left to yield the CPU to
             deadline = time.monotonic() + timeout
             while True:
                 try:
@@ -115,10 +137,16 @@ class ThreadedOutput:
                             self.dropped += 1
                         except queue.Empty:
                             pass
-            self._thread.join(max(0.0, deadline - time.monotonic()))
+            seen, last = self.written, time.monotonic()
+            while self._thread.is_alive() and time.monotonic() - last < timeout:
+                self._thread.join(min(0.2, max(0.0, timeout - (time.monotonic() - last))))
+                if self.written != seen:
+                    seen, last = self.written, time.monotonic()
         ok = not self._thread.is_alive()
         if not ok:
-            log.warning("%s: did not finish within %.1f s", self.name, timeout)
+            where = getattr(self, "path", None)
+            log.warning("%s: closing gave up (the writer made no progress for %.1f s); %d queued frames "
+                        "not written", f"{self.name} ({where})" if where else self.name, timeout, self.lag)
         return ok
 
     def stats(self) -> dict:
