@@ -10,7 +10,10 @@ Remaining high detections above ``new_track_threshold`` start tentative tracks (
 first frame they are confirmed at once); lost tracks are deleted after ``max_lost_s``
 seconds, counted in whole frames of the current frame period (ByteTrack keeps
 ``track_buffer`` 30 frames at 30 fps and scales it by ``frame_rate / 30``).
-Reported: confirmed tracks matched this frame. Ids are given when a track is confirmed.
+Reported: confirmed tracks matched this frame (and, with ``report_coasting_s``, confirmed
+tracks missed that long, on their prediction). Ids are given when a track is confirmed.
+With ``threshold_scale: quantile`` the high and new-track thresholds are quantiles of the
+scores seen since reset (``score_scale.ScoreQuantiles``), not scores.
 
 Not implemented: the reference's ``remove_duplicate_stracks`` (a tracked and a lost track
 whose boxes overlap at IoU > 0.85 are merged, the younger one dropped). Here a lost track
