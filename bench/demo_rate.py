@@ -215,7 +215,8 @@ def render_md(doc: dict) -> str:
             continue
         st = r["stages_wall_ms"]
         vid = (r.get("outputs") or {}).get("video") or {}
-        v = f"{vid.get('written', '-')}/{vid.get('dropped', '-')}" if r["save_video"] else "off"
+        v = (f"{vid.get('written', '-')}/{vid.get('dropped', '-')}/{vid.get('unwritten', 0 if vid.get('closed_cleanly') else vid.get('lag', '-'))}"
+             if r["save_video"] else "off")
         rows.append(
             f"| {r['variant']} | {r['achieved_hz']:.3f} | {r['deadline_misses']} / {r['frames']} "
             f"({100 * r['deadline_miss_rate']:.1f} %) | {r['misses_first_half']} / {r['misses_second_half']} | "
@@ -242,7 +243,7 @@ before -> after in the last column); CPU per frame is this process's own need.
 
 {desc}
 
-| variant | Hz | deadline misses | misses 1st / 2nd half | detect p50 / p95 ms | embed p50 / p95 ms | frame work p50 / p95 ms | process CPU ms / frame | video written / dropped | frames.jsonl lines | load 1 min |
+| variant | Hz | deadline misses | misses 1st / 2nd half | detect p50 / p95 ms | embed p50 / p95 ms | frame work p50 / p95 ms | process CPU ms / frame | video written / dropped / unwritten at close | frames.jsonl lines | load 1 min |
 | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
 {chr(10).join(rows)}
 

@@ -104,6 +104,34 @@ def test_band_and_full_frame_duplicates_are_merged(variant_cfg, frame_and_gt):
     np.testing.assert_allclose(np.sort(d.scores), np.sort(merged.scores), atol=1e-6)
 
 
+def test_auto_band_runs_the_full_pass_alone_until_placed_then_both_passes(variant_cfg, vtest):
+    """placement auto: no band pass during the warm-up, then the band at the rows placed from
+    the full pass's own people (no gt); what detect() returns is exactly that merge."""
+    # a short warm-up: the people at score >= 0.25 of the first 12 frames (few are >= 0.5 there)
+    band = dataclasses.replace(variant_cfg.detector.band, placement="auto", auto_warmup_frames=12,
+                               auto_update_every=1000, auto_min_people=5, auto_min_score=0.25)
+    auto = _detector(variant_cfg, cpu_precision="fp32", band=band)
+    single = _detector(variant_cfg, cpu_precision="fp32", band=dataclasses.replace(band, enabled=False))
+    cap = cv2.VideoCapture(str(vtest))
+    frames = [cap.read()[1] for _ in range(14)]
+    cap.release()
+    for i, img in enumerate(frames[:11]):
+        np.testing.assert_array_equal(auto.detect(img, i).boxes, single.detect(img, i).boxes)
+        assert auto.auto_band.band() is None
+    auto.detect(frames[11], 11)                                  # the 12th frame places the band
+    placed = auto.auto_band.band()
+    assert placed is not None, auto.auto_band.why
+    assert 0.0 <= placed.top < placed.bottom <= 1.0 and (placed.width, placed.height) == (960, 352)
+    img = frames[13]
+    d = auto.detect(img, 13)
+    blob, lb = auto.preprocess(img)
+    full = auto.decoder.candidates(auto.infer(blob), lb)
+    merged = merge_passes([full, band_candidates(auto.decoder, auto.infer_band, img, placed)],
+                          placed.merge_iou, auto.settings.max_detections)
+    np.testing.assert_allclose(np.sort(d.scores), np.sort(merged.scores), atol=1e-6)
+    assert len(d) >= len(single.detect(img, 13))
+
+
 def test_int8_graph_is_in_the_manifest_with_parity_and_runs(variant_cfg, bus_bgr, tmp_path):
     d = variant_cfg.export.models_dir
     manifest = json.loads(open(f"{d}/manifest.json").read())

@@ -4,7 +4,10 @@
 # 960x352), both INT8 on CPU, merged by NMS. On PETS09-S2L1 (bench/results/detector_recall.md):
 # recall 0.83 at precision 0.98 (score >= 0.25) for 1.1x the detect cost of plain 640 FP32,
 # where 960 FP32 gives 0.69 for 2.1x. The band was placed from this camera's geometry (where
-# its far people are), i.e. fitted to this view: set top/bottom for your own raised camera.
+# its far people are), i.e. fitted to this view: set top/bottom for your own raised camera, or
+# detector.band.placement: auto to place it from the full pass's own people (no rows given;
+# on PETS09-S2L1 recall 0.58 at precision 0.95 against this fitted band's 0.82:
+# bench/results/band_placement/detector_recall.md).
 # On a GPU the same two passes run FP16 (TensorRT/CUDA); cpu_precision only concerns the CPU.
 detector:
   imgsz: 640
