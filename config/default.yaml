@@ -213,7 +213,7 @@ reid:
   memory:
     size: 100  # samples per store (positives, negatives) [source: public code]
     delta_sim: 0.75  # a new sample replaces its most similar stored sample above this visibility-weighted part cosine similarity [source: public code]
-    beta: 0.1  # probability that a served negative is a pseudo-negative [source: OCBP paper]
+    beta: 0.1  # probability that a served negative is a pseudo-negative [source: OCBP paper; public code: 0.1]
     pseudo_sigma: 0.01  # std of the zero-mean Gaussian pseudo-negative part features [source: ours (public code: 0.001)]
     pseudo_negatives: true  # serve pseudo-negatives (false: ablation; pairs wait for a real negative) [source: OCBP paper]
     managed: true  # memory management (replace similar, evict least replaced); false = FIFO (ablation) [source: OCBP paper]
@@ -228,7 +228,7 @@ reid:
     weight_decay: 0.01  # AdamW weight decay (decoupled) [source: torch AdamW default]
     betas: [0.9, 0.999]  # AdamW betas [source: torch AdamW default]
     eps: 1.0e-08  # AdamW epsilon [source: torch AdamW default]
-    pos_weight: 2.0  # BCE weight of the positive term [source: ours (public code: none, i.e. 1)]
+    pos_weight: 2.0  # BCE weight of the positive term [source: ours (public code: 5.0)]
     grad_clip: 1.0  # clip the global gradient norm to this (0 = off) [source: ours (public code: 0.5)]
     init_gain: 1.0  # initial weights ~ N(0, (init_gain / sqrt(fan_in))^2) [source: LeCun normal init]
     seed: 0  # seed of weight init, sample serving and pseudo-negatives

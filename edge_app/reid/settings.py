@@ -41,7 +41,7 @@ class MemorySettings:
     delta_sim: float = param(0.75, "a new sample replaces its most similar stored sample above this "
                              "visibility-weighted part cosine similarity", min=-1.0, max=1.0, source=OCBP_CODE)
     beta: float = param(0.1, "probability that a served negative is a pseudo-negative", min=0.0, max=1.0,
-                        source=OCBP)
+                        source="OCBP paper; public code: 0.1")
     pseudo_sigma: float = param(0.01, "std of the zero-mean Gaussian pseudo-negative part features",
                                 min=0.0, source="ours (public code: 0.001)")
     pseudo_negatives: bool = param(True, "serve pseudo-negatives (false: ablation; pairs wait for a real "
@@ -65,7 +65,7 @@ class ModelSettings:
     betas: list[float] = param([0.9, 0.999], "AdamW betas", source="torch AdamW default")
     eps: float = param(1e-8, "AdamW epsilon", min=0.0, source="torch AdamW default")
     pos_weight: float = param(2.0, "BCE weight of the positive term", min=0.0,
-                              source="ours (public code: none, i.e. 1)")
+                              source="ours (public code: 5.0)")
     grad_clip: float = param(1.0, "clip the global gradient norm to this (0 = off)", min=0.0,
                              source="ours (public code: 0.5)")
     init_gain: float = param(1.0, "initial weights ~ N(0, (init_gain / sqrt(fan_in))^2)", min=0.0,
