@@ -52,6 +52,8 @@ CONFIGS = [
     ("no-exit-rule", "chosen, handovers also after the target was last seen at the image border",
      {"target": {"exit_margin": 0.0}}),
     ("no-gate-cap", "chosen, the gate grows without the 2.5 m cap", {"target": {"handover_max_gate_m": 100.0}}),
+    ("loose-gate", "chosen, gate capped at 2.5 m (not 1.5) and the appearance guard at -0.1 (not 0)",
+     {"target": {"handover_max_gate_m": 2.5, "handover_margin": -0.1}}),
     ("gate-1.5", "chosen, gate growing at 1.5 m/s (not 1)", {"target": {"handover_speed_error_mps": 1.5}}),
     ("ocbp-no-pseudo", "ocbp, pseudo-negatives off", {"target": OFF, "memory": {"pseudo_negatives": False}}),
     ("ocbp-delta-sim-0.5", "ocbp, memory delta_sim 0.5", {"target": OFF, "memory": {"delta_sim": 0.5}}),

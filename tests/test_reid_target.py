@@ -575,3 +575,37 @@ def test_a_known_person_near_the_new_track_is_tolerated_only_when_the_new_track_
         sm.step([], IMG, False, t=2.2, boxes=np.zeros((0, 4)))   # nobody detected: the run goes on
         sm.step([new, known], IMG, False, t=2.4, descriptors=d(), boxes=np.stack([new.box, known.box]))
         assert sm.state == expect
+
+
+def test_no_handover_while_the_trackers_own_track_of_the_target_may_still_live():
+    """A tracker that keeps unmatched tracks 3 s would have matched the target to its own
+    track within that time: a new track there before then is someone the tracker did not
+    take for the target."""
+    kw = dict(calibration=False, handover_s=5.0, handover_frames=1)
+    for lifetime, expect in ((3.0, LOST), (0.0, REIDENTIFIED)):
+        sm = TargetStateMachine(levers(**kw), track_lifetime_s=lifetime)
+        _walk_then_lose(sm)
+        new = box_track(9, 100.0 + 100.0 * 2.0, 0)              # on the prediction, 1 s after the loss
+        sm.step([new], IMG, False, t=2.0, boxes=np.stack([new.box]))
+        assert sm.state == expect
+    assert sm.handovers == 1
+
+
+def test_no_handover_to_a_new_track_walking_another_way_or_one_that_shared_the_gate():
+    kw = dict(calibration=False, handover_s=5.0, handover_frames=1, handover_heading_error_mps=1.0)
+    sm = TargetStateMachine(levers(**kw))
+    _walk_then_lose(sm)                                          # the target walked right at 1 m/s
+    back = box_track(9, 300.0, 0)
+    back.velocity_px = np.array([-20.0, 0.0])                    # 1 m/s left (20 px per 0.2 s frame)
+    sm.step([], IMG, False, t=1.8)
+    sm.step([back], IMG, False, t=2.0, boxes=np.stack([back.box]))
+    assert sm.state == LOST and sm.rejected.get("handover_heading") == 1
+    back.velocity_px = np.array([20.0, 0.0])
+    sm.step([back], IMG, False, t=2.2, boxes=np.stack([back.box]))
+    assert sm.state == REIDENTIFIED
+    sm2 = TargetStateMachine(levers(**kw))
+    _walk_then_lose(sm2)
+    a, b = box_track(9, 290.0, 0), box_track(10, 310.0, 1)      # two new tracks on the path
+    sm2.step([a, b], IMG, False, t=2.0, boxes=np.stack([a.box, b.box]))
+    sm2.step([a], IMG, False, t=2.2, boxes=np.stack([a.box]))   # one walks off: still not sure
+    assert sm2.state == LOST and sm2.rejected["handover_ambiguous"] == 2

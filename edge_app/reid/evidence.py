@@ -91,7 +91,8 @@ class Evidence:
         self.last_t = t
         if t is not None:
             self.history.append((t,) + _ground(target, self.s.person_height_m))
-            while self.history and t - self.history[0][0] > self.s.velocity_window_s + 1e-9:
+            # the last velocity_window_s seen, but at least two sightings (a velocity) when there are
+            while len(self.history) > 2 and t - self.history[0][0] > self.s.velocity_window_s + 1e-9:
                 self.history.popleft()
         for tr, ring in [(target, self.pos)] + [(o, self.neg) for o in others]:
             d = _descriptor(tr, descriptors)
@@ -134,6 +135,20 @@ class Evidence:
         if t is None or not self.history:
             return None
         return _gate_distance(self.history, cand, t, self.s.person_height_m)
+
+    def heading_error(self, cand, frame_dt: Optional[float]) -> Optional[float]:
+        """m/s between ``cand``'s own velocity (the tracker's box-centre velocity, px per
+        frame of ``frame_dt`` s, scaled by its box height) and the target's last velocity
+        (foot points over its last ``velocity_window_s`` seen); None where either is unknown."""
+        v = getattr(cand, "velocity_px", None)
+        if v is None or not frame_dt or not self.history:
+            return None
+        (t0, _, p0, s0), (t1, _, p1, s1) = self.history[0], self.history[-1]
+        # seen once: the gate predicts it standing, so the new track must be nearly still too
+        v_t = (p1 - p0) / (t1 - t0) / ((s0 + s1) / 2.0) if t1 - t0 > 1e-6 else 0.0 * p1
+        scale = float(cand.box[3] - cand.box[1]) / self.s.person_height_m
+        v_c = np.asarray(v, np.float64)[:2] / frame_dt / max(scale, 1e-6)
+        return float(np.linalg.norm(v_c - v_t))
 
     def left_view(self, image_shape, margin: float) -> bool:
         """Whether the target may have walked out of the image: its last box within

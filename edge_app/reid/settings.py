@@ -113,9 +113,9 @@ class TargetSettings:
     exit_margin: float = param(0.02, "handover: no handover when the target was last seen within this fraction "
                                "of the image size from a border (it may have walked out; a newcomer walks in "
                                "there)", min=0.0, max=0.5, source=OURS)
-    handover_max_gate_m: float = param(2.5, "handover: the predicted gate's radius grows no larger than this (m)",
-                                       min=0.0, source="ours (set on PETS09-S2L1: true new tracks came 0.7-2.0 m "
-                                       "from the prediction after 3-4 s, wrong ones 3.4-3.7 m)")
+    handover_max_gate_m: float = param(1.5, "handover: the predicted gate's radius grows no larger than this (m)",
+                                       min=0.0, source="ours (set on PETS09-S2L1 with the demo tracker: 2.5 m "
+                                       "handed the target to people crossing its path 1.6-1.9 m off)")
     handover_frames: int = param(2, "handover: frames in a row the same new track passes the gate checks",
                                  min=1, source=OURS)
     handover_clearance_m: float = param(1.0, "handover: an excluded track inside the gate must stand at least "
@@ -137,14 +137,17 @@ class TargetSettings:
                               "gallery than anyone else's by calib_margin", source=OURS)
     calib_margin: float = param(0.7, "calibration: cosine margin over the nearest other person", min=-2.0,
                                 max=2.0, source=OURS)
+    handover_heading_error_mps: float = param(1.0, "handover: the new track's own velocity (the tracker's) may differ "
+                                              "from the target's last velocity by at most this (m/s)", min=0.0,
+                                              source="ours (walkers change speed/heading ~1 m/s within 1-3 s)")
     handover_close_margin: float = param(0.1, "handover: an excluded track nearer than handover_clearance_m is "
                                          "tolerated when the new track's descriptor is at least this much nearer "
                                          "the target's gallery than anyone else's (needs calibration)",
                                          min=-2.0, max=2.0, source=OURS)
-    handover_margin: float = param(-0.1, "calibration of a handover: the new track's descriptor may be at most "
-                                   "this much (negative) nearer someone else's gallery than the target's (a "
-                                   "guard against a tracker's id swap; the gate decides)", min=-2.0, max=2.0,
-                                   source="ours (set on PETS09-S2L1: 3 % of the true person's frames fall below)")
+    handover_margin: float = param(0.0, "calibration of a handover: the new track's descriptor must be at least "
+                                   "this much nearer the target's gallery than anyone else's (a guard against a "
+                                   "tracker's id swap; the gate decides)", min=-2.0, max=2.0,
+                                   source="ours (set on PETS09-S2L1: -0.1 let a wrong handover through)")
     centred: bool = param(True, "calibration: remove the mean descriptor of everyone seen before the cosine",
                           source=OURS)
     gallery_size: int = param(100, "calibration: descriptors kept of the target and of the others",

@@ -58,8 +58,15 @@ class _Box:
 
 
 class TargetStateMachine:
-    def __init__(self, settings: ReIDSettings):
+    def __init__(self, settings: ReIDSettings, track_lifetime_s: float = 0.0):
         self.settings = settings
+        # how long the tracker keeps an unmatched track (its max age): within that time after
+        # the target was last seen its own track still lives, and a new track is one the
+        # tracker, which has the target's motion and appearance, did not take for it
+        self.track_lifetime_s = track_lifetime_s
+        self._gate_shared: set = set()             # new tracks that shared the gate with another new track
+        self._frame_dt: Optional[float] = None      # seconds since the last step (the tracker's frame)
+        self._step_t: Optional[float] = None
         self.generation = 0
         self.state = NONE
         self.target_id: Optional[int] = None
@@ -108,6 +115,7 @@ class TargetStateMachine:
         self.last_seen_t = None
         self.rejected = {}
         self._handover_streak = {}
+        self._gate_shared = set()
         self.log.clear()
 
     def _auto_select(self, tracks, image_shape) -> None:
@@ -185,6 +193,9 @@ class TargetStateMachine:
         ``workers_ok`` false (a re-ID worker is down): no re-identification of any kind.
         ``boxes``: this frame's detection boxes (a handover needs the new track alone among them)."""
         self._frame += 1
+        last = self._step_t
+        self._frame_dt = None if t is None or last is None or t <= last else t - last
+        self._step_t = t
         self.t = t
         if not self._auto_done and self.state == NONE:
             self._auto_select(tracks, image_shape)
@@ -220,16 +231,22 @@ class TargetStateMachine:
         """Within ``handover_s`` of the target's track ending, a new track is the target
         (the tracker replaced its id; no model needed) when, in ``handover_frames`` frames
         (a frame where the gate holds nobody does not break the run), it is the only track
-        inside the target's predicted gate that is not on the exclusion list, the target was
+        inside the target's predicted gate that is not on the exclusion list (and never shared
+        it with another such track), the target's own track has outlived the tracker's
+        ``track_lifetime_s`` (until then the tracker would have matched the target to it), the target was
         not last seen at the image border (``exit_margin``), every excluded track there (a
         person known not to be the target) stands at least ``handover_clearance_m`` farther
         from the prediction, unless the new track's appearance is nearer the target's
         gallery than anyone else's by ``handover_close_margin``, no detection that no track
-        reports is there (a newcomer), and, with calibration on, its appearance is not
+        reports is there (a newcomer), its own velocity is within ``handover_heading_error_mps``
+        of the target's, and, with calibration on, its appearance is not
         nearer anyone else seen by more than ``-handover_margin``."""
         ts = self.settings.target
         if not (ts.handover_s > 0 and t is not None and self.last_seen_t is not None
                 and t - self.last_seen_t <= ts.handover_s):
+            return False
+        if t - self.last_seen_t < self.track_lifetime_s:
+            self._reject("handover_track_alive")  # the tracker did not give the target's track to it
             return False
         if self.evidence.left_view(image_shape, ts.exit_margin):
             self._reject("handover_left_view")   # a newcomer walks in where the target walked out
@@ -240,8 +257,11 @@ class TargetStateMachine:
                 self._handover_streak = {}
             return False
         m = self.evidence.appearance_margin(vis[tid], descriptors) if ts.calibration else None
+        heading = self.evidence.heading_error(vis[tid], self._frame_dt)
         why = None
-        if ts.calibration and (m is None or m < ts.handover_margin):
+        if heading is not None and heading > ts.handover_heading_error_mps:
+            why = "handover_heading"            # it walks another way than the target did
+        elif ts.calibration and (m is None or m < ts.handover_margin):
             why = "handover_appearance"
         elif crowded and (m is None or m < ts.handover_close_margin):
             why = "handover_ambiguous"
@@ -268,6 +288,8 @@ class TargetStateMachine:
         near = {i: d for i, tr in vis.items() if (d := ev.gate_distance(tr, t)) is not None and d <= radius}
         free = [i for i in near if i in candidates]
         if len(free) > 1:
+            self._gate_shared.update(free)      # either could be the target: neither ever is handed it
+        if len(free) > 1 or (free and free[0] in self._gate_shared):
             self._reject("handover_ambiguous")
             return None, True
         if boxes is not None:   # detections no track reports yet (a new track is tentative) count too

@@ -67,6 +67,17 @@ class _TrainState:
 
 
 
+def track_lifetime_s(tracking) -> float:
+    """How long the configured tracker keeps a track that finds no detection (s)."""
+    sec = getattr(tracking, tracking.tracker, None)
+    for key in ("max_age_s", "max_lost_s"):
+        if hasattr(sec, key):
+            return float(getattr(sec, key))
+    if hasattr(sec, "max_age"):             # SORT: frames; one loop period each
+        return float(sec.max_age) * float(getattr(sec, "frame_period_s", 0.2))
+    return 0.0
+
+
 class TargetReID:
     """The facade the main loop calls once per frame (see module doc)."""
 
@@ -74,7 +85,7 @@ class TargetReID:
         self.cfg = cfg
         self.s = cfg.reid
         self.embedder = embedder
-        self.machine = TargetStateMachine(self.s)
+        self.machine = TargetStateMachine(self.s, track_lifetime_s(cfg.tracking))
         self.geometry = TargetGeometry(self.s.transform)
         self.filter = TargetFilter(self.s.transform)
         self.samples = BoundedQueue(self.s.workers.sample_queue)
