@@ -152,6 +152,28 @@ def loss_cause(o: FrameOutcome, pid: int, g: dict) -> str:
     return "excluded" if on_person[0] in o.excluded else "lost"
 
 
+def _note_return(returns: list, t: float, gt_frame: int, t_last_seen, hit: bool, absence_s: float) -> None:
+    """A frame where the person is visible: open a return after an absence of ``absence_s``
+    and close every open one at the first success."""
+    if t_last_seen is not None and t - t_last_seen >= absence_s:
+        returns.append({"t": round(t, 3), "frame": gt_frame, "absent_s": round(t - t_last_seen, 3),
+                        "reacquired_s": None})
+    for r in returns:
+        if hit and r["reacquired_s"] is None:
+            r["reacquired_s"] = round(t - r["t"], 3)
+
+
+def _note_reid(reids: list, o, who, pid: int) -> None:
+    """Record a re-identification of this frame, or judge the last one that matched nobody."""
+    if o.reidentified:
+        reids.append({"frame": o.frame + 1, "t": round(o.t, 3), "picked": who, "target_id": o.target_id,
+                      "score": None if o.score is None else round(o.score, 4), "correct": who == pid})
+    elif reids and reids[-1]["picked"] == 0 and o.target_id == reids[-1]["target_id"] and who:
+        # a box on a partly hidden person can miss IoU 0.5 at the switch: the person picked is the
+        # first one the new target's track matches while it is the target
+        reids[-1].update(picked=who, correct=who == pid, judged_frame=o.frame + 1)
+
+
 def score_identity(pid: int, outcomes: list, gt: dict, success_px: float = 50.0,
                    absence_s: float = 1.0, start_frame: int = 1) -> dict:
     """Figures of one identity's run from its selection (gt frame ``start_frame``) on.
@@ -190,22 +212,11 @@ def score_identity(pid: int, outcomes: list, gt: dict, success_px: float = 50.0,
             hits_detected += hit and det_seen
             if det_seen and not hit:
                 losses[loss_cause(o, pid, g)] += 1
-            if t_last_seen is not None and o.t - t_last_seen >= absence_s:
-                returns.append({"t": round(o.t, 3), "frame": o.frame + 1, "absent_s": round(o.t - t_last_seen, 3),
-                                "reacquired_s": None})
+            _note_return(returns, o.t, o.frame + 1, t_last_seen, hit, absence_s)
             t_last_seen = o.t
-            for r in returns:
-                if hit and r["reacquired_s"] is None:
-                    r["reacquired_s"] = round(o.t - r["t"], 3)
         elif tbox is not None:
             false_frames += 1
-        if o.reidentified:
-            reids.append({"frame": o.frame + 1, "t": round(o.t, 3), "picked": who, "target_id": o.target_id,
-                          "score": None if o.score is None else round(o.score, 4), "correct": who == pid})
-        elif reids and reids[-1]["picked"] == 0 and o.target_id == reids[-1]["target_id"] and who:
-            # a box on a partly hidden person can miss IoU 0.5 at the switch: the person picked is the
-            # first one the new target's track matches while it is the target
-            reids[-1].update(picked=who, correct=who == pid, judged_frame=o.frame + 1)
+        _note_reid(reids, o, who, pid)
         timeline.append([o.frame + 1, int(truth is not None), int(det_seen), o.state,
                          None if o.score is None else round(o.score, 4), who, int(bool(hit))])
     correct = sum(r["correct"] for r in reids)

@@ -17,6 +17,33 @@ log = logging.getLogger(__name__)
 __all__ = ["ThreadedOutput", "open_outputs", "close_outputs"]
 
 
+def _open_file_outputs(settings, out: Path, fps: float, save_video: bool, metadata: Optional[dict],
+                       t_base_camera, opened: list) -> None:
+    """The outputs that write files in ``out`` (appended to ``opened`` one by one, so a later
+    failure closes the earlier ones)."""
+    q = settings.queue_size
+    out.mkdir(parents=True, exist_ok=True)
+    if settings.jsonl:
+        from edge_app.runtime.outputs.jsonl import JsonlOutput
+
+        opened.append(JsonlOutput(out / "frames.jsonl", q, settings.flush_every_s,
+                                  int(settings.jsonl_max_mb * 1024 * 1024)))
+    if settings.mcap:
+        from edge_app.runtime.outputs.mcap_results import McapResults
+
+        opened.append(McapResults(out / "results.mcap", settings.mcap_ros2,
+                                  settings.mcap_thumbnails, settings.thumbnail_width,
+                                  settings.thumbnail_jpeg_quality, settings.mcap_chunk_kb, q,
+                                  metadata, settings.flush_every_s,
+                                  int(settings.mcap_max_mb * 1024 * 1024), settings.mcap_retry_s,
+                                  settings.ros2, t_base_camera))
+    if save_video or settings.save_video:
+        from edge_app.runtime.outputs.video import VideoOutput, video_path
+
+        opened.append(VideoOutput(video_path(out, settings.video_codec), settings.video_fps or fps,
+                                  settings.video_codec, q, settings.video_scale))
+
+
 def open_outputs(settings, out_dir: Optional[str], fps: float, save_video: bool = False,
                  record_path: Optional[str] = None, metadata: Optional[dict] = None,
                  runtime=None, t_base_camera=None, foxglove_port: Optional[int] = None) -> list:
@@ -28,29 +55,9 @@ def open_outputs(settings, out_dir: Optional[str], fps: float, save_video: bool 
     ones already open if a later one fails."""
     opened: list = []
     try:
-        out = Path(out_dir) if out_dir else None
         q = settings.queue_size
-        if out is not None:
-            out.mkdir(parents=True, exist_ok=True)
-            if settings.jsonl:
-                from edge_app.runtime.outputs.jsonl import JsonlOutput
-
-                opened.append(JsonlOutput(out / "frames.jsonl", q, settings.flush_every_s,
-                                          int(settings.jsonl_max_mb * 1024 * 1024)))
-            if settings.mcap:
-                from edge_app.runtime.outputs.mcap_results import McapResults
-
-                opened.append(McapResults(out / "results.mcap", settings.mcap_ros2,
-                                          settings.mcap_thumbnails, settings.thumbnail_width,
-                                          settings.thumbnail_jpeg_quality, settings.mcap_chunk_kb, q,
-                                          metadata, settings.flush_every_s,
-                                          int(settings.mcap_max_mb * 1024 * 1024), settings.mcap_retry_s,
-                                          settings.ros2, t_base_camera))
-            if save_video or settings.save_video:
-                from edge_app.runtime.outputs.video import VideoOutput, video_path
-
-                opened.append(VideoOutput(video_path(out, settings.video_codec), settings.video_fps or fps,
-                                          settings.video_codec, q, settings.video_scale))
+        if out_dir:
+            _open_file_outputs(settings, Path(out_dir), fps, save_video, metadata, t_base_camera, opened)
         if settings.zmq:
             from edge_app.runtime.outputs.zmq_pub import ZmqPublisher
 
