@@ -174,7 +174,8 @@ def test_probe_thread_restores_off_the_caller(models_dir, cfg):
     probe = ProviderProbe(lambda: [fs], initial_s=0.01, max_s=0.05).start()
     try:
         end = time.monotonic() + 20
-        while fs.info.providers[0] != "cuda" and time.monotonic() < end:
+        # the probe thread swaps the session before it counts the restore: wait for both
+        while (fs.info.providers[0] != "cuda" or probe.restored == 0) and time.monotonic() < end:
             fs.run(None, feed)                               # the caller keeps running meanwhile
             time.sleep(0.01)
         assert fs.info.providers[0] == "cuda" and probe.restored == 1
