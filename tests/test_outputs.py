@@ -13,6 +13,7 @@ from edge_app.runtime.outputs.mcap_results import McapResults, read_results
 from edge_app.runtime.outputs.video import VideoOutput, draw
 from edge_app.runtime.outputs.zmq_pub import ZmqPublisher
 from edge_app.types import Detections, FrameResult, TargetState, Track
+from video_read import read_video
 
 
 def record(i, target_xyz=(1.0, 0.0, 2.5)):
@@ -227,18 +228,6 @@ def test_draw_marks_boxes_groups_and_target():
     assert tuple(out2[20, 120]) == (0, 215, 255)         # group box edge
 
 
-def _read_all(path):
-    cap = cv2.VideoCapture(str(path))
-    frames = []
-    while True:
-        ok, f = cap.read()
-        if not ok:
-            break
-        frames.append(f)
-    fourcc = int(cap.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little").decode(errors="replace")
-    return frames, fourcc
-
-
 def test_video_output_writes_a_webm_a_browser_plays(tmp_path):
     """VP9 in WebM (what Chrome, Firefox and Safari play), read back frame for frame."""
     path = tmp_path / "annotated.webm"
@@ -248,7 +237,7 @@ def test_video_output_writes_a_webm_a_browser_plays(tmp_path):
     assert v.close()
     head = path.read_bytes()[:64]
     assert head[:4] == b"\x1a\x45\xdf\xa3" and b"webm" in head      # EBML header, DocType webm
-    frames, fourcc = _read_all(path)
+    frames, fourcc = read_video(path)
     assert fourcc == "VP90" and len(frames) == 6 and frames[0].shape == (120, 160, 3)
     drawn = draw(image(), record(0))
     # the decoded frame is the annotated image, not the bare one (thin lines blur in 4:2:0)
@@ -265,7 +254,7 @@ def test_other_codecs(tmp_path, codec, suffix, fourcc):
     for i in range(3):
         v.submit(record(i), image())
     assert v.close()
-    frames, got = _read_all(path)
+    frames, got = read_video(path)
     assert len(frames) == 3 and got.lower() == fourcc.lower()
 
 

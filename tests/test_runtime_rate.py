@@ -19,6 +19,7 @@ from edge_app.runtime.outputs import close_outputs, open_outputs
 from edge_app.runtime.outputs.base import ThreadedOutput
 from edge_app.runtime.outputs.video import VideoOutput
 from edge_app.runtime.worker_threads import Worker, renice_thread
+from video_read import read_video
 
 linux_only = pytest.mark.skipif(not hasattr(os, "setpriority"), reason="thread nice is Linux's")
 
@@ -37,18 +38,6 @@ def _image(i=0):
     img = np.full((120, 160, 3), 40, np.uint8)
     img[:, : 40 + i] = (30, 90, 160)
     return img
-
-
-def _read_all(path):
-    cap = cv2.VideoCapture(str(path))
-    frames = []
-    while True:
-        ok, f = cap.read()
-        if not ok:
-            break
-        frames.append(f)
-    cap.release()
-    return frames
 
 
 # ------------------------------------------------------------------------ thread priorities
@@ -108,7 +97,7 @@ def test_video_scale_writes_a_smaller_video_with_every_frame(tmp_path):
     for i in range(8):
         assert v.submit(_record(i), _image(i), wait_s=5.0)
     assert v.close()
-    frames = _read_all(path)
+    frames = read_video(path)[0]
     assert len(frames) == 8 and frames[0].shape == (60, 80, 3)
     assert v.stats()["dropped"] == 0 and v.stats()["written"] == 8
 
@@ -131,7 +120,7 @@ def test_a_writer_behind_the_loop_keeps_every_frame_when_the_loop_may_wait(tmp_p
     stats = close_outputs([v], 10.0)["video"]
     assert all(accepted)
     assert stats == dict(stats, written=12, dropped=0, errors=0, closed_cleanly=True)
-    assert len(_read_all(path)) == 12
+    assert len(read_video(path)[0]) == 12
 
 
 class Gated(ThreadedOutput):
