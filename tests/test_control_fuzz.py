@@ -104,12 +104,18 @@ def test_after_the_fuzz_every_command_still_works_and_the_socket_was_never_rebui
     ep = service.control.endpoint
     assert control_request(ep, "ping", 15) == {"ok": True, "pong": True}
     # the fake people jump back every 30 frames and their new tracks are tentative for a few
-    # frames: ask until a snapshot has a confirmed person
+    # frames: ask until a snapshot has a confirmed person, and select it again if its track
+    # ended between the snapshot and the request (set_target then answers not ok)
     end = time.monotonic() + 15
-    while not (ids := control_request(ep, "status", 15)["status"]["person_ids"]) and time.monotonic() < end:
-        time.sleep(0.05)
-    tid = ids[0]
-    assert control_request(ep, "set_target", 15, id=tid)["ok"]
+    reply = {"ok": False}
+    while not reply["ok"] and time.monotonic() < end:
+        ids = control_request(ep, "status", 15)["status"]["person_ids"]
+        if ids:
+            tid = ids[0]
+            reply = control_request(ep, "set_target", 15, id=tid)
+        else:
+            time.sleep(0.05)
+    assert reply["ok"], reply
     end = time.monotonic() + 15
     while time.monotonic() < end and (service.last_result["target"] or {}).get("id") != tid:
         time.sleep(0.05)
