@@ -23,20 +23,37 @@ def cap_blas_threads(n: int) -> None:
     threadpool_limits(limits=n, user_api="blas")
 
 
-def renice_thread(thread: Optional[threading.Thread], n: int) -> bool:
-    """Make a started ``thread`` ``n`` nicer than it is (Linux keeps a nice value per thread;
-    raising it needs no privilege). False where the OS does not allow it (then nothing changes)."""
-    if n <= 0 or thread is None or thread.native_id is None:
-        return n <= 0
-    # an ended thread's id may name another thread, or another process: only our live threads
-    if not thread.is_alive() or not os.path.exists(f"/proc/self/task/{thread.native_id}"):
+def _own_thread_id(thread: Optional[threading.Thread]) -> Optional[int]:
+    """The OS id of a live thread of this process (an ended thread's id may name another
+    thread, or another process)."""
+    if thread is None or thread.native_id is None or not thread.is_alive():
+        return None
+    return thread.native_id if os.path.exists(f"/proc/self/task/{thread.native_id}") else None
+
+
+def set_thread_nice(thread: Optional[threading.Thread], value: int) -> bool:
+    """Give a live ``thread`` of ours the nice ``value`` (Linux keeps one per thread; raising
+    it needs no privilege, lowering it needs CAP_SYS_NICE or RLIMIT_NICE). False where the OS
+    does not allow it (then nothing changes)."""
+    tid = _own_thread_id(thread)
+    if tid is None:
         return False
     try:
-        now = os.getpriority(os.PRIO_PROCESS, thread.native_id)
-        os.setpriority(os.PRIO_PROCESS, thread.native_id, min(19, now + n))
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, value))
         return True
-    except (AttributeError, OSError) as e:   # not Linux, or the thread already ended
+    except (AttributeError, OSError) as e:   # not Linux, no privilege, or the thread just ended
         log.debug("cannot renice %s: %s", thread.name, e)
+        return False
+
+
+def renice_thread(thread: Optional[threading.Thread], n: int) -> bool:
+    """Make a started ``thread`` ``n`` nicer than it is; see :func:`set_thread_nice`."""
+    if n <= 0 or thread is None or thread.native_id is None:
+        return n <= 0
+    tid = _own_thread_id(thread)
+    try:
+        return tid is not None and set_thread_nice(thread, os.getpriority(os.PRIO_PROCESS, tid) + n)
+    except (AttributeError, OSError):
         return False
 
 

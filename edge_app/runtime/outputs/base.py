@@ -59,24 +59,19 @@ class ThreadedOutput:
 
         from edge_app.runtime.worker_threads import renice_thread
 
-        try:
+        try:   # the loop's own nice, for the final flush
             self._base_nice = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
         except (AttributeError, OSError):
             self._base_nice = None
         return renice_thread(self._thread, n)
 
     def _restore_priority(self) -> None:
-        """Back to the loop's priority for the final flush (needs CAP_SYS_NICE or RLIMIT_NICE;
-        without them the writer stays nicer and close() waits on its progress)."""
-        import os
+        """Back to the loop's priority for the final flush (without CAP_SYS_NICE or RLIMIT_NICE
+        the writer stays nicer and close() waits on its progress)."""
+        from edge_app.runtime.worker_threads import set_thread_nice
 
-        base = getattr(self, "_base_nice", None)
-        if base is None or not self._thread.is_alive() or self._thread.native_id is None:
-            return
-        try:
-            os.setpriority(os.PRIO_PROCESS, self._thread.native_id, base)
-        except OSError:
-            pass
+        if getattr(self, "_base_nice", None) is not None:
+            set_thread_nice(self._thread, self._base_nice)
 
     @property
     def lag(self) -> int:
