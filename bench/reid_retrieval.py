@@ -1,0 +1,366 @@
+"""Person retrieval and open-set verification on real gt crops -> bench/results/reid_retrieval.{json,md}.
+
+Which descriptor can tell real people apart? Crops are the ground-truth boxes of
+PETS09-S2L1 (vtest.avi) and TUD-Campus (its mp4), every ``--step``-th frame of each person
+(at most ``--max-crops``), plus the ccf crops. For every descriptor variant:
+
+1. Retrieval (as in the issue): every crop is a query against all crops at least
+   ``--min-gap`` frames away from it (any person); mAP and rank-1 of the same person.
+2. Open-set verification, the re-ID decision's situation: each person in turn is the
+   target; its gallery is its crops in the first half of its visible frames, the "known"
+   others are every other person's crops up to then (people seen beside it). Queries are
+   crops at least ``--min-gap`` frames after the gallery ends: the target (positive), people
+   seen before (known) and people first seen later (newcomers). The score is the margin
+   max cosine to the target's gallery minus max cosine to the known others', averaged over
+   K consecutive crops of the query person (track-level evidence). Reported: the share
+   of the targets' returning crops accepted at the threshold that accepts no other person
+   (TPR at zero false accepts), in-sample, and with the threshold carried over from the
+   other sequence (held out).
+
+Descriptors: the CNN's descriptor (MobileNetV2 global pool), centred on the mean of the
+sequence's crops (stands for "everyone seen"), the final map pooled per horizontal stripe,
+mid-level MobileNetV2 maps and the last layer before its ReLU6 (torch, bench only), and
+colour statistics per body band (HSV histograms; Lab a/b chroma histograms and
+grey-world-normalised chromaticity: illumination-robust), and combinations.
+
+Usage: python bench/reid_retrieval.py [--step 5] [--max-crops 60] [--min-gap 40]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from edge_app.config import load_config  # noqa: E402
+from edge_app.inference.embedder import Embedder  # noqa: E402
+from edge_app.inference.colour import colour_descriptor  # noqa: E402
+from edge_app.tracking.mot_io import read_gt  # noqa: E402
+
+DATA = ROOT.parent / "shared" / "data"
+SEQS = {"PETS09-S2L1": Path.home() / ".cache" / "edge_app" / "data" / "vtest.avi",   # OpenCV's sample video
+        "TUD-Campus": DATA / "mot15" / "TUD-Campus" / "TUD-Campus.mp4"}
+CACHE = ROOT / "bench" / ".cache" / "reid_retrieval"
+OUT = ROOT / "bench" / "results"
+# MobileNetV2 feature blocks whose outputs are tried as mid-level maps (index into .features)
+MID_BLOCKS = {"block13_96_s16": 13, "block16_160_s32": 16, "block17_320_s32": 17}
+
+
+def sample_crops(seq: str, step: int, max_crops: int) -> list:
+    """``[(person id, gt frame, bgr crop)]``: every ``step``-th visible frame per person."""
+    gt = read_gt(str(DATA / "mot15" / seq / "gt" / "gt.txt"))
+    want: dict = {}
+    for pid in np.unique(gt.ids):
+        rows = np.flatnonzero(gt.ids == pid)
+        rows = rows[np.argsort(gt.frames[rows])][::step][:max_crops]
+        for r in rows:
+            want.setdefault(int(gt.frames[r]), []).append((int(pid), gt.tlwh[r]))
+    cap = cv2.VideoCapture(str(SEQS[seq]))
+    if not cap.isOpened():
+        raise FileNotFoundError(f"{SEQS[seq]}: OpenCV cannot open this video (vtest.avi: see shared/data/README.md)")
+    out, k = [], 0
+    while True:
+        ok, bgr = cap.read()
+        if not ok:
+            break
+        for pid, (x, y, w, h) in want.get(k + 1, []):     # video frame k = gt frame k + 1
+            x1, y1 = max(int(x), 0), max(int(y), 0)
+            x2, y2 = min(int(x + w), bgr.shape[1]), min(int(y + h), bgr.shape[0])
+            if x2 - x1 >= 8 and y2 - y1 >= 16:
+                out.append((pid, k + 1, bgr[y1:y2, x1:x2].copy()))
+        k += 1
+    cap.release()
+    return out
+
+
+def torch_maps(cfg, crops: list, height: int, width: int) -> dict:
+    """Mid-level MobileNetV2 maps and the final layer before ReLU6, per crop (global means
+    and 4-stripe means), from the same weights the ONNX graph was exported from."""
+    import torch
+
+    from export.reid_cnn import build_torch_model
+
+    model, _ = build_torch_model(cfg)
+    model.eval()
+    feats = model.net.features
+    got: dict = {}
+    # clone: the ReLU6 after the BN runs in place and would clip the captured map
+    hooks = [feats[i].register_forward_hook(lambda m, a, o, n=n: got.__setitem__(n, o.detach().clone()))
+             for n, i in MID_BLOCKS.items()]
+    last = feats[-1]   # conv, BN, ReLU6: the BN output is the pre-activation map
+    hooks.append(last[1].register_forward_hook(lambda m, a, o: got.__setitem__("final_preact", o.detach().clone())))
+    out = {n: [] for n in list(MID_BLOCKS) + ["final_preact"]}
+    with torch.no_grad():
+        for s in range(0, len(crops), 32):
+            batch = np.stack([cv2.resize(c, (width, height))[..., ::-1].transpose(2, 0, 1)
+                              for c in crops[s:s + 32]]).astype(np.float32)
+            model(torch.from_numpy(batch))
+            for n in out:
+                out[n].append(got[n].numpy())
+    for h in hooks:
+        h.remove()
+    return {n: np.concatenate(v) for n, v in out.items()}
+
+
+def stripes(maps: np.ndarray, n: int) -> np.ndarray:
+    """``[N, n, C]`` means over ``n`` horizontal stripes of ``[N, C, h, w]`` maps."""
+    h = maps.shape[2]
+    edges = np.linspace(0, h, n + 1).round().astype(int)
+    return np.stack([maps[:, :, a:max(b, a + 1)].mean(axis=(2, 3)) for a, b in zip(edges[:-1], edges[1:])], axis=1)
+
+
+def l2(x: np.ndarray) -> np.ndarray:
+    return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-12)
+
+
+def prep(x: np.ndarray, centre: bool) -> np.ndarray:
+    """``[N, P, D]`` part vectors -> L2 per part (after removing the mean over crops)."""
+    x = x.astype(np.float64)
+    if x.ndim == 2:
+        x = x[:, None]
+    x = l2(x)
+    if centre:
+        x = l2(x - x.mean(axis=0, keepdims=True))
+    return x
+
+
+def sim_matrix(parts: list) -> np.ndarray:
+    """Mean over parts (and over the listed descriptors) of the cosine between crops."""
+    total = None
+    for x, w in parts:
+        s = np.einsum("ipd,jpd->ij", x, x) / x.shape[1]
+        total = w * s if total is None else total + w * s
+    return total / sum(w for _, w in parts)
+
+
+def retrieval(sim: np.ndarray, pid: np.ndarray, frame: np.ndarray, min_gap: int) -> dict:
+    aps, top1 = [], []
+    for q in range(len(pid)):
+        g = np.abs(frame - frame[q]) >= min_gap
+        g[q] = False
+        rel = (pid == pid[q]) & g
+        if not rel.any() or not g.any():
+            continue
+        order = np.argsort(-sim[q, g], kind="stable")
+        hits = rel[g][order]
+        ranks = np.flatnonzero(hits) + 1
+        aps.append(float(np.mean(np.arange(1, len(ranks) + 1) / ranks)))
+        top1.append(bool(hits[0]))
+    return {"mAP": round(float(np.mean(aps)), 3), "rank1": round(float(np.mean(top1)), 3), "queries": len(aps)}
+
+
+def verification(sim: np.ndarray, pid: np.ndarray, frame: np.ndarray, min_gap: int, k: int,
+                 negatives: str = "known") -> dict:
+    """Track-level margins of the target's returning crops and of everyone else's (known /
+    newcomer), one target at a time (module doc). ``negatives``: "known" = the others seen
+    up to the gallery's end; "all" = everyone else seen up to the query's frame (also while
+    the target was away), except the query person itself (its own track)."""
+    pos, known, new = [], [], []
+    first_seen = {q: frame[pid == q].min() for q in np.unique(pid)}
+    for p in np.unique(pid):
+        mine = np.flatnonzero(pid == p)
+        fr = np.sort(frame[mine])
+        if len(fr) < 4:
+            continue
+        cut = fr[len(fr) // 2 - 1]
+        gal = mine[frame[mine] <= cut]
+        for q in np.unique(pid):
+            qs = np.flatnonzero((pid == q) & (frame >= cut + min_gap))
+            qs = qs[np.argsort(frame[qs])]
+            if not len(qs):
+                continue
+            m = []
+            for i in qs:
+                horizon = cut if negatives == "known" else frame[i] - 1
+                oth = (pid != p) & (pid != q) & (frame <= horizon)
+                m.append(sim[i, gal].max() - (sim[i, oth].max() if oth.any() else -1.0))
+            m = np.asarray(m)
+            tr = np.convolve(m, np.ones(k) / k, mode="valid") if len(m) >= k else m[:0]
+            (pos if q == p else known if first_seen[q] <= cut else new).extend(tr.tolist())
+    return {"pos": np.asarray(pos), "known": np.asarray(known), "new": np.asarray(new)}
+
+
+def far_tpr(v: dict, far: float) -> float:
+    neg = np.concatenate([v["known"], v["new"]])
+    if not len(v["pos"]) or not len(neg):
+        return float("nan")
+    return round(float(np.mean(v["pos"] > np.quantile(neg, 1 - far))), 3)
+
+
+def tpr_at_zero(v: dict, thr=None) -> dict:
+    neg = np.concatenate([v["known"], v["new"]])
+    t = float(neg.max()) if thr is None else thr
+    out = {"threshold": round(t, 4), "tpr": round(float(np.mean(v["pos"] > t)), 3) if len(v["pos"]) else None,
+           "false_accepts": int(np.sum(neg > t)), "pos": len(v["pos"]), "neg": len(neg)}
+    out["max_known"] = round(float(v["known"].max()), 3) if len(v["known"]) else None
+    out["max_new"] = round(float(v["new"].max()), 3) if len(v["new"]) else None
+    return out
+
+
+def features(cfg, emb, seq_crops: list) -> dict:
+    """Every base descriptor of ``[(person, frame, crop)]``."""
+    pid = np.array([c[0] for c in seq_crops])
+    frame = np.array([c[1] for c in seq_crops])
+    imgs = [c[2] for c in seq_crops]
+    desc, maps = [], []
+    for img in imgs:
+        h, w = img.shape[:2]
+        d, m = emb.embed(img, np.array([[0, 0, w, h]], np.float32), want_maps=True)
+        desc.append(d[0])
+        maps.append(m[0])
+    f = {"pid": pid, "frame": frame, "cnn": np.stack(desc), "map": np.stack(maps)}
+    f.update(torch_maps(cfg, imgs, emb.height, emb.width))
+    for space in ("hsv", "lab", "chroma"):
+        f[f"colour_{space}"] = np.stack([colour_descriptor(img, space=space) for img in imgs])
+    return f
+
+
+def variants(f: dict) -> dict:
+    """name -> list of (part vectors [N, P, D], weight)."""
+    m = f["map"]
+    v = {
+        "cnn": [(prep(f["cnn"], False), 1.0)],
+        "cnn centred": [(prep(f["cnn"], True), 1.0)],
+        "map 4 stripes": [(prep(stripes(m, 4), False), 1.0)],
+        "map 4 stripes centred": [(prep(stripes(m, 4), True), 1.0)],
+        "map 8 rows centred": [(prep(stripes(m, 8), True), 1.0)],
+        "final pre-ReLU6 centred": [(prep(f["final_preact"].mean(axis=(2, 3)), True), 1.0)],
+        "final pre-ReLU6 4 stripes centred": [(prep(stripes(f["final_preact"], 4), True), 1.0)],
+    }
+    for n in MID_BLOCKS:
+        v[f"{n} centred"] = [(prep(f[n].mean(axis=(2, 3)), True), 1.0)]
+        v[f"{n} 4 stripes centred"] = [(prep(stripes(f[n], 4), True), 1.0)]
+    for space in ("hsv", "lab", "chroma"):
+        c = f[f"colour_{space}"]
+        v[f"colour {space}"] = [(prep(c, False), 1.0)]
+        v[f"colour {space} centred"] = [(prep(c, True), 1.0)]
+    best_cnn = prep(stripes(m, 4), True)
+    for space in ("hsv", "lab", "chroma"):
+        v[f"map 4 stripes centred + colour {space} centred"] = [(best_cnn, 1.0), (prep(f[f"colour_{space}"], True), 1.0)]
+    v["block16 4 stripes centred + colour lab centred"] = [(prep(stripes(f["block16_160_s32"], 4), True), 1.0),
+                                                           (prep(f["colour_lab"], True), 1.0)]
+    return v
+
+
+def ccf_figures(sim: np.ndarray, is_target: np.ndarray, moment: np.ndarray) -> dict:
+    """ccf protocol by nearest neighbour: margin = max cosine to the target's crops of moments
+    1-10 minus max cosine to the others' of moments 1-10; correct = margin > 0 on a target
+    crop of moments 11-14, <= 0 on another's; separable = every target test crop above every other."""
+    train, test = moment <= 10, moment >= 11
+    m = sim[:, train & is_target].max(axis=1) - sim[:, train & ~is_target].max(axis=1)
+    pos, neg = m[test & is_target], m[test & ~is_target]
+    return {"correct": int(np.sum(pos > 0) + np.sum(neg <= 0)), "of": int(test.sum()),
+            "separable": bool(pos.min() > neg.max()), "min_pos": round(float(pos.min()), 3),
+            "max_neg": round(float(neg.max()), 3)}
+
+
+def ccf_features(cfg, emb) -> dict:
+    from edge_app.eval.target import load_ccf
+
+    crops = load_ccf(DATA / "reid" / "ccf")
+    f = features(cfg, emb, [(int(t), m, img) for m, t, img in crops.values()])
+    return f
+
+
+def run(args) -> dict:
+    cfg = load_config(args.config)
+    emb = Embedder(ROOT / "models", cfg.embedder, cfg.inference)
+    CACHE.mkdir(parents=True, exist_ok=True)
+    per_seq = {}
+    for seq in SEQS:
+        step = args.tud_step if seq == "TUD-Campus" else args.step
+        path = CACHE / f"{seq}-s{step}-m{args.max_crops}.npz"
+        if path.is_file():
+            f = dict(np.load(path))
+        else:
+            f = features(cfg, emb, sample_crops(seq, step, args.max_crops))
+            np.savez(path, **f)
+        per_seq[seq] = f
+    path = CACHE / "ccf.npz"
+    ccf = dict(np.load(path)) if path.is_file() else ccf_features(cfg, emb)
+    np.savez(path, **ccf)
+    results = {}
+    for name, parts in variants(ccf).items():
+        results.setdefault(name, {})["ccf"] = ccf_figures(sim_matrix(parts), ccf["pid"] == 1, ccf["frame"])
+    for seq, f in per_seq.items():
+        for name, parts in variants(f).items():
+            sim = sim_matrix(parts)
+            r = retrieval(sim, f["pid"], f["frame"], args.min_gap)
+            for k in args.k:
+                for neg in ("known", "all"):
+                    r[f"K{k}-{neg}"] = verification(sim, f["pid"], f["frame"], args.min_gap, k, neg)
+            results.setdefault(name, {})[seq] = r
+    return {"results": results, "people": {s: int(len(np.unique(f["pid"]))) for s, f in per_seq.items()},
+            "crops": {s: int(len(f["pid"])) for s, f in per_seq.items()}}
+
+
+def report(res: dict, args) -> tuple:
+    seqs = list(SEQS)
+    lines = ["# Person retrieval and open-set verification on gt crops", "",
+             f"Command: `python bench/reid_retrieval.py --step {args.step} --tud-step {args.tud_step} "
+             f"--max-crops {args.max_crops} --min-gap {args.min_gap}`. Crops: "
+             + ", ".join(f"{s} {res['crops'][s]} of {res['people'][s]} people" for s in seqs) + ".", "",
+             "## Retrieval (every crop a query against all crops >= min-gap frames away)", "",
+             "ccf: nearest-neighbour margin (target crops of moments 1-10 vs the others'), correct of 12 "
+             "at margin 0, and whether every target test crop is above every other (separable).", "",
+             "| descriptor | " + " | ".join(f"{s} mAP / rank-1" for s in seqs) + " | ccf correct, separable |",
+             "|---|" + "---|" * (len(seqs) + 1)]
+    js = {}
+    for name, per in res["results"].items():
+        c = per["ccf"]
+        lines.append(f"| {name} | " + " | ".join(f"{per[s]['mAP']:.3f} / {per[s]['rank1']:.3f}" for s in seqs)
+                     + f" | {c['correct']}/{c['of']}, {'yes' if c['separable'] else 'no'} |")
+        js[name] = {s: {"mAP": per[s]["mAP"], "rank1": per[s]["rank1"]} for s in seqs}
+        js[name]["ccf"] = c
+    for s in seqs:
+        other = [o for o in seqs if o != s][0]
+        lines += ["", f"## Open-set verification, {s} (each person the target in turn; module doc)", "",
+                  "TPR@0: share of the target's returning track-level margins above every other person's "
+                  "(the threshold that accepts no one else, in-sample); held out: at the threshold that "
+                  f"accepted no one else on {other} (TPR, false accepts); TPR@1%: at 1 % false accepts. "
+                  "known = negatives are the people seen before the gallery ended; all = everyone else seen "
+                  "up to the query (not the query's own person). max pos / known / new: highest margin of the "
+                  "target / a person seen before / a person first seen later.", "",
+                  "| descriptor | K | negatives | TPR@0 | held out TPR, false accepts | TPR@1% | max pos | max known | max new |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for name, per in res["results"].items():
+            for k in args.k:
+                for neg in ("known", "all"):
+                    v = per[s][f"K{k}-{neg}"]
+                    ins = tpr_at_zero(v)
+                    held = tpr_at_zero(v, tpr_at_zero(per[other][f"K{k}-{neg}"])["threshold"])
+                    mp = round(float(v["pos"].max()), 3) if len(v["pos"]) else None
+                    row = {"tpr_at_0": ins["tpr"], "held_out_tpr": held["tpr"], "held_out_false_accepts":
+                           held["false_accepts"], "tpr_at_far_1pct": far_tpr(v, 0.01), "max_pos": mp,
+                           "max_known": ins["max_known"], "max_new": ins["max_new"], "pos": ins["pos"], "neg": ins["neg"]}
+                    js[name][s][f"K{k}-{neg}"] = row
+                    lines.append(f"| {name} | {k} | {neg} | {row['tpr_at_0']} | {row['held_out_tpr']}, "
+                                 f"{row['held_out_false_accepts']} | {row['tpr_at_far_1pct']} | {mp} | "
+                                 f"{row['max_known']} | {row['max_new']} |")
+    return "\n".join(lines) + "\n", js
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default=str(ROOT / "config" / "profiles" / "vtest-demo.yaml"))
+    ap.add_argument("--step", type=int, default=5, help="PETS09 (7 fps): every step-th gt frame of a person")
+    ap.add_argument("--tud-step", type=int, default=2, help="TUD-Campus (25 fps, 71 frames)")
+    ap.add_argument("--max-crops", type=int, default=60)
+    ap.add_argument("--min-gap", type=int, default=40)
+    ap.add_argument("--k", type=int, nargs="+", default=[1, 5])
+    args = ap.parse_args()
+    res = run(args)
+    md, js = report(res, args)
+    (OUT / "reid_retrieval.md").write_text(md)
+    (OUT / "reid_retrieval.json").write_text(json.dumps(js, indent=1) + "\n")
+    print(md)
+
+
+if __name__ == "__main__":
+    main()
