@@ -248,6 +248,55 @@ def variants(f: dict) -> dict:
     return v
 
 
+def ocbp_verification(f: dict, reid_settings, min_gap: int, ks) -> dict:
+    """OCBP's own decision on the same targets (module doc's verification): six band parts
+    pooled from the final map (no keypoints on gt crops), the live memory manager and online
+    transformer; samples in frame order up to the gallery's end, the target's crops alternating
+    with another person's (round robin over those seen by then), ``train_steps_per_sample``
+    steps after each. Scores averaged over K crops of a track; {K: {pos, known, new}}."""
+    from edge_app.reid.memory import MemoryManager
+    from edge_app.reid.ocbp import OnlineTrainer
+    from edge_app.reid.parts import part_features
+
+    s = reid_settings
+    pid, frame = f["pid"], f["frame"]
+    box = np.array([0.0, 0.0, 128.0, 256.0])
+    parts = [part_features(m, box, None, (256, 128, 3), s.parts) for m in f["map"]]
+    feats, vis = np.stack([p[0] for p in parts]), np.stack([p[1] for p in parts])
+    first_seen = {q: frame[pid == q].min() for q in np.unique(pid)}
+    out = {k: {"pos": [], "known": [], "new": []} for k in ks}
+    for p in np.unique(pid):
+        mine = np.flatnonzero(pid == p)
+        mine = mine[np.argsort(frame[mine])]
+        if len(mine) < 4:
+            continue
+        cut = frame[mine[len(mine) // 2 - 1]]
+        rng = np.random.default_rng(s.model.seed)
+        memory, trainer, turn = MemoryManager(s.memory, rng), None, 0
+        for i in mine[frame[mine] <= cut]:
+            others = np.flatnonzero((pid != p) & (frame <= frame[i]))
+            samples = [(i, True)] + ([(others[turn % len(others)], False)] if len(others) else [])
+            turn += 1
+            for j, positive in samples:
+                memory.add(feats[j], vis[j], positive)
+                trainer = trainer or OnlineTrainer(feats.shape[2], s.model)
+                for _ in range(s.workers.train_steps_per_sample):
+                    pair = memory.next_pair()
+                    if pair is not None:
+                        trainer.step(pair.pos_feats, pair.pos_vis, pair.neg_feats, pair.neg_vis)
+        weights = trainer.snapshot()
+        for q in np.unique(pid):
+            qs = np.flatnonzero((pid == q) & (frame >= cut + min_gap))
+            qs = qs[np.argsort(frame[qs])]
+            if not len(qs):
+                continue
+            sc = weights.score(feats[qs], vis[qs])
+            for k in ks:
+                tr = np.convolve(sc, np.ones(k) / k, mode="valid") if len(sc) >= k else sc[:0]
+                out[k]["pos" if q == p else "known" if first_seen[q] <= cut else "new"].extend(tr.tolist())
+    return {k: {n: np.asarray(v) for n, v in d.items()} for k, d in out.items()}
+
+
 def ccf_figures(sim: np.ndarray, is_target: np.ndarray, moment: np.ndarray) -> dict:
     """ccf protocol by nearest neighbour: margin = max cosine to the target's crops of moments
     1-10 minus max cosine to the others' of moments 1-10; correct = margin > 0 on a target
@@ -289,6 +338,8 @@ def run(args) -> dict:
     for name, parts in variants(ccf).items():
         results.setdefault(name, {})["ccf"] = ccf_figures(sim_matrix(parts), ccf["pid"] == 1, ccf["frame"])
     for seq, f in per_seq.items():
+        for k, v in ocbp_verification(f, cfg.reid, args.min_gap, args.k).items():
+            results.setdefault("OCBP score (6 band parts of the final map)", {}).setdefault(seq, {})[f"K{k}-known"] = v
         for name, parts in variants(f).items():
             sim = sim_matrix(parts)
             r = retrieval(sim, f["pid"], f["frame"], args.min_gap)
@@ -313,6 +364,9 @@ def report(res: dict, args) -> tuple:
              "|---|" + "---|" * (len(seqs) + 1)]
     js = {}
     for name, per in res["results"].items():
+        js[name] = {s: {} for s in seqs}
+        if "ccf" not in per:     # the OCBP row: verification only
+            continue
         c = per["ccf"]
         lines.append(f"| {name} | " + " | ".join(f"{per[s]['mAP']:.3f} / {per[s]['rank1']:.3f}" for s in seqs)
                      + f" | {c['correct']}/{c['of']}, {'yes' if c['separable'] else 'no'} |")
@@ -326,12 +380,15 @@ def report(res: dict, args) -> tuple:
                   f"accepted no one else on {other} (TPR, false accepts); TPR@1%: at 1 % false accepts. "
                   "known = negatives are the people seen before the gallery ended; all = everyone else seen "
                   "up to the query (not the query's own person). max pos / known / new: highest margin of the "
-                  "target / a person seen before / a person first seen later.", "",
+                  "target / a person seen before / a person first seen later. The OCBP row's figures are its "
+                  "scores (0-1), not margins: trained on the target's gallery vs the people seen by then.", "",
                   "| descriptor | K | negatives | TPR@0 | held out TPR, false accepts | TPR@1% | max pos | max known | max new |",
                   "|---|---|---|---|---|---|---|---|---|"]
         for name, per in res["results"].items():
             for k in args.k:
                 for neg in ("known", "all"):
+                    if f"K{k}-{neg}" not in per[s]:
+                        continue
                     v = per[s][f"K{k}-{neg}"]
                     ins = tpr_at_zero(v)
                     held = tpr_at_zero(v, tpr_at_zero(per[other][f"K{k}-{neg}"])["threshold"])
@@ -339,6 +396,11 @@ def report(res: dict, args) -> tuple:
                     row = {"tpr_at_0": ins["tpr"], "held_out_tpr": held["tpr"], "held_out_false_accepts":
                            held["false_accepts"], "tpr_at_far_1pct": far_tpr(v, 0.01), "max_pos": mp,
                            "max_known": ins["max_known"], "max_new": ins["max_new"], "pos": ins["pos"], "neg": ins["neg"]}
+                    if name.startswith("OCBP"):
+                        at = tpr_at_zero(v, 0.8)
+                        row.update(at_delta_reid_tpr=at["tpr"], at_delta_reid_false_accepts=at["false_accepts"])
+                        lines.append(f"| {name} at delta_reid 0.8 | {k} | {neg} | TPR {at['tpr']}, false accepts "
+                                     f"{at['false_accepts']} of {at['neg']} | | | | | |")
                     js[name][s][f"K{k}-{neg}"] = row
                     lines.append(f"| {name} | {k} | {neg} | {row['tpr_at_0']} | {row['held_out_tpr']}, "
                                  f"{row['held_out_false_accepts']} | {row['tpr_at_far_1pct']} | {mp} | "
