@@ -30,12 +30,15 @@ SEQS = {"PETS09-S2L1": (DATA / "PETS09-S2L1", VTEST), "TUD-Campus": (DATA / "TUD
 PROFILE = ROOT / "config" / "profiles" / "vtest-demo.yaml"
 RESULTS = ROOT / "bench" / "results"
 
-OFF = {"plausibility": False, "calibration": False, "handover_s": 0.0, "confirm_frames": 1, "lost_after_s": 0.0}
+OFF = {"plausibility": False, "calibration": False, "handover_s": 0.0, "link_s": 0.0, "confirm_frames": 1,
+       "lost_after_s": 0.0}
 # (name, what it changes, reid overrides); "chosen" is the default config (config/default.yaml)
 CONFIGS = [
     ("chosen", "the defaults (all levers as chosen)", {}),
     ("ocbp", "OCBP's decision only: one score > delta_reid, no evidence checks", {"target": OFF}),
-    ("no-handover", "chosen, no motion handover", {"target": {"handover_s": 0.0}}),
+    ("no-handover", "chosen, no gate handover (the tracklet link stays)", {"target": {"handover_s": 0.0}}),
+    ("no-link", "chosen, no tracklet link (the gate handover stays)", {"target": {"link_s": 0.0}}),
+    ("no-motion", "chosen, neither gate handover nor tracklet link", {"target": {"handover_s": 0.0, "link_s": 0.0}}),
     ("no-calibration", "chosen, calibration off (model re-ID on score + plausibility; no appearance guard on "
      "handovers)", {"target": {"calibration": False}}),
     ("margin-0.3", "chosen, model re-ID at a calibration margin of 0.3 (not 0.7)", {"target": {"calib_margin": 0.3}}),

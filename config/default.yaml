@@ -263,6 +263,7 @@ reid:
     handover_heading_error_mps: 1.0  # handover: the new track's own velocity (the tracker's) may differ from the target's last velocity by at most this (m/s) [source: ours (walkers change speed/heading ~1 m/s within 1-3 s)]
     handover_close_margin: 0.1  # handover: an excluded track nearer than handover_clearance_m is tolerated when the new track's descriptor is at least this much nearer the target's gallery than anyone else's (needs calibration) [source: ours]
     handover_margin: 0.0  # calibration of a handover: the new track's descriptor must be at least this much nearer the target's gallery than anyone else's (a guard against a tracker's id swap; the gate decides) [source: ours (set on PETS09-S2L1: -0.1 let a wrong handover through)]
+    link_s: 5.0  # tracklet link: up to this long after the tracker dropped the target's track (its max age after the last sighting), the one new track born within reach of the last sighting (gate_margin_m + max_speed_mps * gap), with no other birth there and no other hidden person who could be there, is the target (0 = off) [source: ours (as handover_s, counted from the track's end)]
     centred: true  # calibration: remove the mean descriptor of everyone seen before the cosine [source: ours]
     gallery_size: 100  # calibration: descriptors kept of the target and of the others [source: ours]
   # 3-D target in the map frame

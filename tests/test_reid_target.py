@@ -13,7 +13,7 @@ from edge_app.types import Frame, Track
 
 IMG = (480, 640, 3)
 # OCBP's own decision: the evidence checks, the motion handover and the grace period off
-OCBP_ONLY = {"plausibility": False, "calibration": False, "handover_s": 0.0, "lost_after_s": 0.0}
+OCBP_ONLY = {"plausibility": False, "calibration": False, "handover_s": 0.0, "link_s": 0.0, "lost_after_s": 0.0}
 
 
 def track(i, x=100.0, det=0, xyz=None):
@@ -356,7 +356,8 @@ def test_target_output_says_measured_or_predicted_since_when_and_the_generation(
 # ---------------------------------------------------------------- the decision's evidence (issue 15)
 
 def levers(**kw):
-    base = dict(confirm_frames=1, plausibility=True, calibration=True, handover_s=0.0, lost_after_s=0.0, handover_frames=1,
+    base = dict(confirm_frames=1, plausibility=True, calibration=True, handover_s=0.0, link_s=0.0, lost_after_s=0.0,
+                handover_frames=1,
                 calib_margin=0.05, gate_margin_m=0.5, max_speed_mps=2.0)
     base.update(kw)
     return ReIDSettings(target=TargetSettings(**base))
@@ -609,3 +610,89 @@ def test_no_handover_to_a_new_track_walking_another_way_or_one_that_shared_the_g
     sm2.step([a, b], IMG, False, t=2.0, boxes=np.stack([a.box, b.box]))
     sm2.step([a], IMG, False, t=2.2, boxes=np.stack([a.box]))   # one walks off: still not sure
     assert sm2.state == LOST and sm2.rejected["handover_ambiguous"] == 2
+
+
+# ---------------------------------------------------------------- tracklet link (reid/target_link.py)
+
+def _lose_then_turn(sm, known_x=500.0):
+    """Target 1 walks right at 1 m/s (boxes 170 px = 100 px/m) for 1 s from x 100, last seen
+    at t = 1 s (feet at x 234); a known person (2, excluded) stands at ``known_x`` 1.5 m
+    lower in the image; then 1 is hidden."""
+    b = None
+    for j in range(6):
+        a = box_track(1, 100.0 + 20.0 * j, 0)
+        b = box_track(2, known_x, 1)
+        b.box = b.box + np.array([0.0, 150.0, 0.0, 150.0])
+        if j == 0:
+            sm.select(1, [a, b])
+        sm.step([a, b], IMG, False, t=0.2 * j)
+    return b
+
+
+def test_the_one_new_track_born_within_reach_after_the_targets_track_ended_is_linked():
+    """The target turned back while hidden (its constant-velocity prediction at 6 s is 5 m
+    right of where it comes back, 1.8 m left of its last sighting): the gate handover cannot
+    take it; the link can, once the tracker (max age 3 s) dropped the target's own track,
+    after two frames; not with link_s 0."""
+    for link_s, expect in ((5.0, REIDENTIFIED), (0.0, LOST)):
+        sm = TargetStateMachine(levers(calibration=False, handover_s=5.0, link_s=link_s, handover_frames=2),
+                                track_lifetime_s=3.0)
+        known = _lose_then_turn(sm)
+        for t in (1.6, 3.0, 5.0):
+            sm.step([known], IMG, False, t=t)
+        back = box_track(9, 20.0, 0)
+        sm.step([back, known], IMG, False, t=6.0, boxes=np.stack([back.box, known.box]))
+        assert sm.state == LOST                                    # one frame: not yet
+        sm.step([back, known], IMG, False, t=6.2, boxes=np.stack([back.box, known.box]))
+        assert sm.state == expect and sm.handovers == 0
+    assert sm.links == 0
+    sm = TargetStateMachine(levers(calibration=False, link_s=5.0, handover_frames=1), track_lifetime_s=3.0)
+    known = _lose_then_turn(sm)
+    back = box_track(9, 20.0, 0)
+    sm.step([back, known], IMG, False, t=3.8)
+    assert sm.state == LOST                                        # the tracker's own track may still live
+    sm2 = TargetStateMachine(levers(calibration=False, link_s=5.0, handover_frames=1), track_lifetime_s=3.0)
+    known = _lose_then_turn(sm2)
+    sm2.step([back, known], IMG, False, t=4.2)
+    assert sm2.state == REIDENTIFIED and sm2.target_id == 9 and sm2.links == 1
+    sm2.step([back, known], IMG, False, t=4.4)
+    assert sm2.state == REIDENTIFIED and sm2.target_id == 9 and sm2.links == 1
+
+
+def test_no_link_when_someone_else_could_be_the_new_track():
+    """Each of these leaves a second person who could be the one born: two new tracks within
+    reach (even if one walked off), the known person hidden near the birth, a birth while the
+    target's own track lived (the tracker did not take it for the target); and none to a birth
+    out of reach, to a newcomer at the image border, nor after the target was last seen there."""
+    def run(frames, known_x=500.0, **kw):
+        sm = TargetStateMachine(levers(calibration=False, link_s=5.0, handover_frames=1, **kw), track_lifetime_s=3.0)
+        known = _lose_then_turn(sm, known_x)
+        for t, people in frames:
+            sm.step([known if p == "known" else p for p in people], IMG, False, t=t)
+        return sm
+
+    a, b = box_track(9, 20.0, 0), box_track(10, 300.0, 1)
+    sm = run([(4.2, [a, b]), (4.4, [a])])                           # two births in reach
+    assert sm.state == LOST and sm.rejected["link_ambiguous"] == 2
+    sm = run([(4.2, [a]), (4.4, [a])], known_x=20.0)                # the known person hidden beside the birth
+    assert sm.state == LOST and sm.rejected["link_competitor"] == 2
+    assert run([(4.2, [a, "known"])]).state == REIDENTIFIED         # the known person in view: no competitor
+    at = box_track(9, 200.0, 0)                                     # born 0.5 s after the loss where the target was
+    sm = run([(1.5, [at, "known"]), (4.2, [at, "known"])])
+    assert sm.state == LOST and sm.rejected["link_refused"] == 1
+    far = box_track(9, 534.0, 0)
+    far.box = far.box + np.array([0.0, 190.0, 0.0, 190.0])          # 3.3 m right, 1.9 m lower: 3.8 m away
+    assert run([(4.2, [far, "known"])]).state == REIDENTIFIED       # reach 0.5 + 2 m/s * 3.2 s = 6.9 m
+    sm = run([(4.2, [far, "known"])], max_speed_mps=0.8)            # reach 3.1 m
+    assert sm.state == LOST and not sm.rejected
+    edge = box_track(9, 2.0, 0)                                     # a newcomer at the left border
+    sm = run([(4.2, [edge, "known"]), (4.4, [edge, "known"])])
+    assert sm.state == LOST and not sm.rejected
+    out = TargetStateMachine(levers(calibration=False, link_s=5.0, handover_frames=1), track_lifetime_s=3.0)
+    a1 = box_track(1, IMG[1] - 60.0, 0)                             # last seen at the right border
+    out.select(1, [a1])
+    out.step([a1], IMG, False, t=0.0)
+    new = box_track(9, IMG[1] - 300.0, 0)
+    out.step([new], IMG, False, t=3.4)
+    out.step([new], IMG, False, t=3.6)
+    assert out.state == LOST and out.links == 0

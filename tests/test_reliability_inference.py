@@ -103,7 +103,7 @@ def test_dead_scorer_means_degraded_and_no_reidentification_until_it_is_back():
 
     cfg = config_from_dict({"reid": {"target": {"min_train_steps": 30, "min_positives": 2, "confirm_frames": 2,
                                                 "plausibility": False, "calibration": False, "handover_s": 0.0,
-                                                "lost_after_s": 0.0},
+                                                "link_s": 0.0, "lost_after_s": 0.0},
                                      "workers": {"max_train_hz": 2000.0, "train_steps_per_sample": 10,
                                                  "restart_backoff_s": 1.0},
                                      "model": {"d_model": 32}}})

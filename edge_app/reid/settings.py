@@ -148,6 +148,11 @@ class TargetSettings:
                                    "this much nearer the target's gallery than anyone else's (a guard against a "
                                    "tracker's id swap; the gate decides)", min=-2.0, max=2.0,
                                    source="ours (set on PETS09-S2L1: -0.1 let a wrong handover through)")
+    link_s: float = param(5.0, "tracklet link: up to this long after the tracker dropped the target's track (its "
+                          "max age after the last sighting), the one new track born within reach of the last "
+                          "sighting (gate_margin_m + max_speed_mps * gap), with no other birth there and no other "
+                          "hidden person who could be there, is the target (0 = off)", min=0.0,
+                          source="ours (as handover_s, counted from the track's end)")
     centred: bool = param(True, "calibration: remove the mean descriptor of everyone seen before the cosine",
                           source=OURS)
     gallery_size: int = param(100, "calibration: descriptors kept of the target and of the others",

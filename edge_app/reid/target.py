@@ -24,6 +24,7 @@ import numpy as np
 
 from edge_app.reid.evidence import Evidence
 from edge_app.reid.settings import ReIDSettings
+from edge_app.reid.target_link import TrackLinker
 
 NONE, TRACKING, LOST, REIDENTIFIED = "none", "tracking", "lost", "reidentified"
 LOG_MAX = 20000
@@ -85,6 +86,10 @@ class TargetStateMachine:
         self.log = collections.deque(maxlen=LOG_MAX)  # (t, id, score, appearance margin, plausible)
         self.handovers = 0
         self._handover_streak: dict = {}           # new track id -> frames in a row it passed the gate
+        self.linker = TrackLinker(settings.target, settings.target.max_excluded)
+        self._own: set = set()                     # the target's track ids this generation
+        self._link_streak: dict = {}               # linked track id -> frames in a row
+        self.links = 0
 
     @property
     def excluded(self) -> set:
@@ -116,6 +121,9 @@ class TargetStateMachine:
         self.rejected = {}
         self._handover_streak = {}
         self._gate_shared = set()
+        self.linker = TrackLinker(self.settings.target, self.settings.target.max_excluded)
+        self._own = set() if track_id is None else {track_id}
+        self._link_streak = {}
         self.log.clear()
 
     def _auto_select(self, tracks, image_shape) -> None:
@@ -183,6 +191,7 @@ class TargetStateMachine:
         if ready:
             score, tid = max(ready)
             self.target_id, self.state, self.score = tid, REIDENTIFIED, float(score)
+            self._own.add(tid)
             self.streak = {}
             self.reidentifications += 1
 
@@ -204,6 +213,7 @@ class TargetStateMachine:
             return plan
         vis = _visible(tracks)
         self._touch_excluded(tracks)
+        self.linker.observe(vis, t, image_shape)
         if self.target_id in vis:
             if self.state == LOST:   # the same id back: the tracker kept it through the gap
                 self.state = TRACKING
@@ -221,7 +231,8 @@ class TargetStateMachine:
                 return plan          # a missed detection or two: still the target, not measured
             self.state, self.score, self.streak = LOST, None, {}
         candidates = sorted(i for i in vis if not (self.settings.target.exclusion and i in self._excluded))
-        if workers_ok and self._handover(vis, candidates, t, descriptors, boxes, image_shape):
+        if workers_ok and (self._handover(vis, candidates, t, descriptors, boxes, image_shape)
+                           or self._link(vis, t, descriptors, image_shape)):
             return plan
         if model_ready:
             plan.candidates = candidates
@@ -273,10 +284,51 @@ class TargetStateMachine:
         self._handover_streak = {tid: n}
         if n < ts.handover_frames:
             return False
-        self.target_id, self.state, self.score = tid, REIDENTIFIED, None
-        self.streak, self._handover_streak = {}, {}
-        self.reidentifications += 1
+        self._switch(tid)
         self.handovers += 1
+        return True
+
+    def _switch(self, tid: int) -> None:
+        """A motion re-identification (no model score)."""
+        self.target_id, self.state, self.score = tid, REIDENTIFIED, None
+        self.streak, self._handover_streak, self._link_streak = {}, {}, {}
+        self._own.add(tid)
+        self.reidentifications += 1
+
+    def _link(self, vis: dict, t, descriptors, image_shape) -> bool:
+        """The tracklet link (edge_app.reid.target_link): once the tracker has dropped the
+        target's track (``track_lifetime_s`` after the last sighting) and for ``link_s`` more,
+        the one new track born within the target's reach, with nobody else who could be it,
+        is the target after ``handover_frames`` frames in a row (and, with calibration, its
+        appearance not nearer anyone else seen by more than ``-handover_margin``)."""
+        ts = self.settings.target
+        if ts.link_s <= 0 or t is None or self.last_seen_t is None or not self.evidence.history:
+            return False
+        gap = t - self.last_seen_t
+        if gap < self.track_lifetime_s or gap > self.track_lifetime_s + ts.link_s:
+            return False
+        if self.evidence.left_view(image_shape, ts.exit_margin):
+            return False
+        excluded = set(self._excluded) if ts.exclusion else set()
+        tid, why = self.linker.candidate(self.evidence.history[-1], self._own, excluded,
+                                         self.track_lifetime_s + ts.link_s, self.track_lifetime_s)
+        if tid is None or tid not in vis:
+            if why is not None:
+                self._reject(why)
+                self._link_streak = {}
+            return False
+        if ts.calibration:
+            m = self.evidence.appearance_margin(vis[tid], descriptors)
+            if m is None or m < ts.handover_margin:
+                self._reject("link_appearance")
+                self._link_streak = {}
+                return False
+        n = self._link_streak.get(tid, 0) + 1
+        self._link_streak = {tid: n}
+        if n < ts.handover_frames:
+            return False
+        self._switch(tid)
+        self.links += 1
         return True
 
     def _handover_candidate(self, vis: dict, candidates: list, t, boxes) -> tuple:

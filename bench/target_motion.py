@@ -1,0 +1,182 @@
+"""Motion-only target protocol: the state machine's handover on its own, on every MOT15
+sequence here (det.txt, no images) and on PETS09-S2L1 / TUD-Campus with our detector.
+
+    python bench/target_motion.py                      # all sequences, the chosen settings
+    python bench/target_motion.py --set handover_s=0   # a reid.target override (repeatable)
+
+For each gt identity with at least ``--min-frames`` visible loop frames, the person is
+selected at its first sighting (as ``edge-app eval target --seq``) and the state machine
+(``reid.target.TargetStateMachine``) runs with the model never ready: a re-identification
+here is a motion handover. On det.txt sequences there are no descriptors, so the
+appearance guard (calibration) is off; on the two video sequences it is what the live
+stage gets. The tracker is the demo profile's (appearance tracker; on det.txt motion-only:
+without descriptors its cascade uses 1 - IoU). Its tracks do not depend on the target, so
+they are computed once per sequence. This is the out-of-sample check of wrong handovers:
+the handover settings were set on PETS09-S2L1; the seven det.txt sequences played no part.
+Writes bench/results/target_motion.{json,md}.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+DATA = ROOT.parent / "shared" / "data" / "mot15"
+PROFILE = ROOT / "config" / "profiles" / "vtest-demo.yaml"
+RESULTS = ROOT / "bench" / "results"
+VIDEO_SEQS = {"PETS09-S2L1": Path.home() / ".cache" / "edge_app" / "data" / "vtest.avi",
+              "TUD-Campus": DATA / "TUD-Campus" / "TUD-Campus.mp4"}
+DET_SEQS = ["ADL-Rundle-6", "ETH-Bahnhof", "ETH-Sunnyday", "KITTI-13", "KITTI-17", "TUD-Stadtmitte", "Venice-2"]
+
+
+def _cfg(target_overrides: dict):
+    from edge_app.config import load_config
+
+    doc = {"reid": {"target": target_overrides}} if target_overrides else None
+    return load_config(str(PROFILE), doc)
+
+
+def perceived_video(seq: str, cfg) -> list:
+    """Our detector's loop frames (cached by bench/target.py's perception)."""
+    from edge_app.eval.target_seq import loop_frames, read_seqinfo
+    from edge_app.runtime.target_eval import perceive_sequence
+
+    info = read_seqinfo(DATA / seq)
+    return perceive_sequence(cfg, VIDEO_SEQS[seq], loop_frames(info.length, info.fps, cfg.runtime.rate_hz),
+                             ROOT / ".cache" / "target-eval")
+
+
+def perceived_det(seq: str, cfg) -> list:
+    """det.txt's rows of the loop frames, as the replay's perception (no descriptors)."""
+    from edge_app.eval.target_seq import loop_frames, read_seqinfo
+    from edge_app.tracking import sanitize_detections
+    from edge_app.tracking.mot_io import detections_per_frame, read_mot
+
+    info = read_seqinfo(DATA / seq)
+    per = detections_per_frame(read_mot(str(DATA / seq / "det" / "det.txt")), info.length)
+    out = []
+    for k in loop_frames(info.length, info.fps, cfg.runtime.rate_hz):
+        det, _ = sanitize_detections(per[k], cfg.tracking.min_box_px)
+        out.append({"frame": k, "shape": (info.height, info.width, 3), "boxes": det.boxes,
+                    "scores": det.scores, "embeddings": None})
+    return out
+
+
+def track_all(perceived: list, cfg, fps: float) -> list:
+    """``[(frame, t, tracks, boxes, descriptors)]``: the tracker over the loop frames."""
+    from edge_app.tracking import make_tracker
+    from edge_app.types import Detections, Frame
+
+    tracker = make_tracker(cfg.tracking)
+    out = []
+    for p in perceived:
+        det = Detections(np.asarray(p["boxes"], np.float32), np.asarray(p["scores"], np.float32), None, None,
+                         p["embeddings"], p["frame"])
+        frame = Frame(index=p["frame"], t=p["frame"] / fps, bgr=None)
+        out.append((p["frame"], frame.t, tracker.update(det, frame), det.boxes, p["embeddings"], p["shape"]))
+    return out
+
+
+def replay_motion(tracked: list, gt: dict, pid: int, cfg) -> tuple:
+    """``(outcomes, extra)`` of one identity: the state machine with the model never ready."""
+    from edge_app.eval.target_seq import FrameOutcome, match_boxes, selection_track
+    from edge_app.reid.target import LOST, TargetStateMachine
+    from edge_app.runtime.reid_workers import track_lifetime_s
+
+    m = TargetStateMachine(cfg.reid, track_lifetime_s(cfg.tracking))
+    owners, outcomes, selected, prev = {}, [], None, 0
+    for frame, t, tracks, boxes, desc, shape in tracked:
+        g = gt.get(frame + 1, {})
+        for tid, gid in match_boxes({tr.id: np.asarray(tr.box, np.float64) for tr in tracks}, g).items():
+            owners.setdefault(tid, gid)
+        if selected is None:
+            tid = selection_track(g, pid, tracks, owners)
+            if tid is not None:
+                m.select(tid, tracks)
+                selected = (frame + 1, tid)
+        m.step(tracks, shape, False, t=t, descriptors=desc, boxes=boxes)
+        reided = m.reidentifications > prev
+        prev = m.reidentifications
+        vis = {tr.id for tr in tracks if tr.det_index is not None}
+        outcomes.append(FrameOutcome(
+            frame=frame, t=t, state=m.state, target_id=m.target_id if m.state != LOST else None, score=m.score,
+            tracks={tr.id: np.asarray(tr.box, np.float64) for tr in tracks},
+            detections=[np.asarray(b, np.float64) for b in boxes], reidentified=reided,
+            measured=m.target_id in vis, excluded=frozenset(m.excluded)))
+    return outcomes, {"selected_gt_frame": None if selected is None else selected[0],
+                      "rejected": dict(m.rejected), "handovers": m.handovers, "links": m.links}
+
+
+def run_sequence(seq: str, cfg, min_frames: int) -> dict:
+    from edge_app.eval.target_seq import identities, read_seqinfo, read_visible_gt, score_identity, summarise
+
+    info = read_seqinfo(DATA / seq)
+    video = seq in VIDEO_SEQS
+    if not video:   # no descriptors: no appearance guard
+        cfg = replace(cfg, reid=replace(cfg.reid, target=replace(cfg.reid.target, calibration=False)))
+    perceived = perceived_video(seq, cfg) if video else perceived_det(seq, cfg)
+    tracked = track_all(perceived, cfg, info.fps)
+    gt = read_visible_gt(DATA / seq)
+    loop = {p["frame"] + 1 for p in perceived}
+    gt_loop = {f: v for f, v in gt.items() if f in loop}
+    per_id = []
+    for pid in identities(gt_loop, [], min_frames):
+        outcomes, extra = replay_motion(tracked, gt_loop, pid, cfg)
+        start = extra["selected_gt_frame"]
+        fig = score_identity(pid, outcomes, gt_loop, cfg.eval.target_success_px,
+                             start_frame=start if start is not None else 1)
+        fig.pop("timeline", None)
+        fig.update(extra)
+        per_id.append(fig)
+    return {"sequence": seq, "source": "our detector" if video else "det.txt", "loop_frames": len(perceived),
+            "min_frames": min_frames, **summarise(per_id), "per_identity": per_id}
+
+
+def _value(v: str):
+    try:
+        return json.loads(v)
+    except json.JSONDecodeError:
+        return v
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seqs", nargs="+", default=list(VIDEO_SEQS) + DET_SEQS)
+    ap.add_argument("--set", action="append", default=[], help="reid.target KEY=VALUE (repeatable)")
+    ap.add_argument("--min-frames", type=int, default=25, help="visible loop frames an identity needs (25 = 5 s)")
+    ap.add_argument("--name", default="chosen")
+    ap.add_argument("--out", default=None, help="write <out>.json / .md (default: print only)")
+    ap.add_argument("-v", action="store_true", help="every re-identification")
+    a = ap.parse_args()
+    over = {k: _value(v) for k, v in (s.split("=", 1) for s in a.set)}
+    cfg = _cfg(over)
+    rows = []
+    for seq in a.seqs:
+        r = run_sequence(seq, cfg, a.min_frames)
+        rows.append(r)
+        f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+        print(f"{seq:15s} ids {r['identities']:3d} reid_success {f(r['mean_reid_success_rate'])} "
+              f"wrong {r['wrong_reidentifications']} correct {r['correct_reidentifications']} "
+              f"losses {r['losses']}", flush=True)
+        if a.v:
+            for p in r["per_identity"]:
+                for x in p["reidentifications"]:
+                    print(f"   gt {p['id']}: frame {x['frame']} -> gt {x['picked']} {'ok' if x['correct'] else 'WRONG'}")
+    tot_w = sum(r["wrong_reidentifications"] for r in rows)
+    tot_c = sum(r["correct_reidentifications"] for r in rows)
+    print(f"TOTAL wrong {tot_w} correct {tot_c}")
+    if a.out:
+        out = Path(a.out)
+        out.with_suffix(".json").write_text(json.dumps({"name": a.name, "overrides": over, "rows": rows},
+                                                       indent=1, default=float) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

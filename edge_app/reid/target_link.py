@@ -1,0 +1,96 @@
+"""Linking the target's ended track to a new track by motion alone (a tracklet link).
+
+When the tracker drops the target's track (it found no detection for its max age) and
+later starts a new track, the new track is the target when the bookkeeping of who can be
+where leaves no one else:
+
+- it was born (first seen) after the target's last sighting, within reach of it:
+  ``gate_margin_m + max_speed_mps * gap`` (a walker can be anywhere within that, whatever
+  way it turned while hidden);
+- it is the only such birth since the loss (a second one: either could be the target);
+- no other person's track ended (unseen since) within the same window with the birth
+  within that person's reach: a hidden known person could be the one who reappeared;
+- births and losses at the image border are people walking in and out (newcomers and
+  exits), neither candidates nor competitors.
+
+This is the appearance-free linking of tracklet ends to starts (space-time feasibility and
+uniqueness), written for the one target: no descriptor is needed, so it holds on any
+detector; the appearance guard of the state machine applies on top where there is one.
+Positions are camera-frame metres where both sightings have them, else foot points scaled
+by the boxes' height (``person_height_m``). No threads.
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+import numpy as np
+
+from edge_app.reid.evidence import _ground
+
+
+def _dist(a: tuple, b: tuple) -> float:
+    """Metres between two sightings ``(t, xyz or None, foot px, px per m)``."""
+    if a[1] is not None and b[1] is not None:
+        return float(np.linalg.norm(a[1] - b[1]))
+    return float(np.linalg.norm(a[2] - b[2])) / max((a[3] + b[3]) / 2.0, 1e-6)
+
+
+def _at_border(box, image_shape, margin: float) -> bool:
+    if image_shape is None:
+        return False
+    h, w = image_shape[:2]
+    return bool(box[0] <= margin * w or box[1] <= margin * h or box[2] >= (1 - margin) * w
+                or box[3] >= (1 - margin) * h)
+
+
+class TrackLinker:
+    """First and last sightings of every track (bounded) and the link decision."""
+
+    def __init__(self, ts, cap: int = 512):
+        self.s = ts
+        self.cap = cap
+        self.first: dict = {}   # id -> (sighting, at the border)
+        self.last: dict = {}    # id -> (sighting, at the border)
+
+    def observe(self, vis: dict, t: Optional[float], image_shape) -> None:
+        """Record this frame's visible tracks (``vis``: id -> Track) at time ``t``."""
+        if t is None:
+            return
+        for i, tr in vis.items():
+            rec = ((t,) + _ground(tr, self.s.person_height_m), _at_border(tr.box, image_shape, self.s.exit_margin))
+            self.first.setdefault(i, rec)
+            self.last[i] = rec
+        if len(self.last) > self.cap:
+            for i in sorted(self.last, key=lambda k: self.last[k][0][0])[:len(self.last) - self.cap]:
+                self.last.pop(i, None)
+                self.first.pop(i, None)
+
+    def _reach(self, gap: float) -> float:
+        return self.s.gate_margin_m + self.s.max_speed_mps * max(gap, 0.0)
+
+    def births_in_reach(self, lost: tuple, own: set, excluded: set, window_s: float) -> list:
+        """``[(id, first sighting)]`` of the tracks born after ``lost`` within its reach (module doc)."""
+        t0 = lost[0]
+        return [(i, s) for i, (s, edge) in self.first.items()
+                if i not in own and i not in excluded and not edge
+                and t0 < s[0] <= t0 + window_s and _dist(s, lost) <= self._reach(s[0] - t0)]
+
+    def candidate(self, lost: tuple, own: set, excluded: set, window_s: float, lifetime_s: float = 0.0) -> tuple:
+        """``(track id or None, why)`` for the target last seen at ``lost`` (a sighting;
+        ``own``: the target's track ids this generation): the one new track the rules of the
+        module doc leave, ``why`` None; else None and why not (None: nobody within reach yet)."""
+        t0 = lost[0]
+        births = self.births_in_reach(lost, own, excluded, window_s)
+        if not births:
+            return None, None
+        if len(births) > 1:
+            return None, "link_ambiguous"
+        tid, b = births[0]
+        if b[0] - t0 < lifetime_s:
+            return None, "link_refused"   # born while the target's own track lived: the tracker did not take it for the target
+        for i, (s, edge) in self.last.items():
+            if i in own or i == tid or edge or not b[0] - window_s < s[0] < b[0]:
+                continue
+            if _dist(b, s) <= self._reach(b[0] - s[0]):
+                return None, "link_competitor"    # someone else hidden there could be the one who came back
+        return tid, None
