@@ -131,7 +131,8 @@ def load_cached(name: str, seq: str):
     """The cached run: (per-frame Detections in gt numbering, the npz)."""
     from edge_app.types import Detections
 
-    z = np.load(CACHE / name / f"{seq}.npz")
+    with np.load(CACHE / name / f"{seq}.npz") as npz:
+        z = {k: npz[k] for k in npz.files}             # decompressed once (an npz member read is a decompression)
     out = []
     for f in z["frames"]:
         r = z["frame"] == f
