@@ -142,6 +142,37 @@ def load_cached(name: str, seq: str):
 
 # --------------------------------------------------------------------------- stage 2: track
 
+class VideoFrames:
+    """The sequence's video frames in order (our trackers get the image the main loop gives
+    them: the appearance tracker's colour part reads it)."""
+
+    def __init__(self, path: str):
+        import cv2
+        self.cap = cv2.VideoCapture(path)
+        if not self.cap.isOpened():
+            raise FileNotFoundError(f"{path}: OpenCV cannot open this video")
+        self.next = 0
+
+    def read(self, index: int) -> np.ndarray:
+        while True:
+            ok, bgr = self.cap.read()
+            if not ok:
+                raise ValueError(f"video ended before frame {index}")
+            self.next += 1
+            if self.next - 1 == index:
+                return bgr
+
+    def close(self):
+        self.cap.release()
+
+
+def our_step(t, det, bgr) -> list:
+    """One update of our tracker with the frame's image, on the sequence clock."""
+    from edge_app.types import Frame
+    out = t.tracker.update(det, Frame(index=det.frame_index, t=det.frame_index / t.frame_rate, bgr=bgr))
+    return [(tr.id, tr.box, tr.score) for tr in out]
+
+
 def track_stage(settings: dict, seqs: list) -> None:
     import tracking as tb   # bench/tracking.py: the tracker wrappers
     from edge_app.eval.detection import detection_figures_many
@@ -169,12 +200,15 @@ def track_stage(settings: dict, seqs: list) -> None:
             rows = {k: [] for k in factories}
             upd = {k: [] for k in factories}
             trackers = {k: make() for k, make in factories.items()}
+            video = VideoFrames(video_of(seq, "~/.cache/edge_app"))
             for det in frames:
+                bgr = video.read(det.frame_index - 1)        # gt frame k = video frame k - 1
                 for k, t in trackers.items():
                     t0 = time.perf_counter()
-                    res = t.step(det, image)
+                    res = our_step(t, det, bgr) if k in tb.OURS else t.step(det, image)
                     upd[k].append((time.perf_counter() - t0) * 1e3)
                     rows[k] += [(det.frame_index, i, b, s) for i, b, s in res]
+            video.close()
             base = z["detect_ms"] + z["embed_ms"]
             timing[seq] = {"detect_ms_p50": float(np.median(z["detect_ms"])),
                            "detect_ms_p95": float(np.percentile(z["detect_ms"], 95)),
@@ -253,7 +287,7 @@ def ultralytics_stage(settings: dict, seqs: list, max_frames, trackers=("bytetra
 
 # --------------------------------------------------------------------------- stage 4: report
 
-KEYS = ("HOTA", "MOTA", "IDF1", "IDs", "Rcll", "Prcn")
+KEYS = ("HOTA", "DetA", "AssA", "LocA", "MOTA", "IDF1", "IDs", "Rcll", "Prcn")
 
 
 def _cells(f) -> str:

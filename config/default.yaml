@@ -142,6 +142,7 @@ tracking:
     birth_min_count: 50  # scores to see before birth_quantile applies (until then every detection may start a track) [source: ours]
     std_weight_position: 0.05  # process/measurement noise, fraction of box height [source: DeepSORT Kalman filter]
     std_weight_velocity: 0.00625  # velocity process noise, fraction of box height [source: DeepSORT Kalman filter]
+    colour_weight: 0.0  # share of the clothing-colour distance (HSV histograms per body band, inference/colour.py, from the frame's image) in the appearance cost: (1 - w) x CNN cosine distance + w x colour distance, against the same max_cosine_distance; 0: the CNN descriptor only [source: DeepSORT code (CNN descriptor only)]
   # camera-frame person positions from depth + keypoints
   positions:
     keypoint_conf_threshold: 0.5  # torso keypoints (shoulders, hips) above this confidence give depth samples [source: chosen here]

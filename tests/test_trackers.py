@@ -468,7 +468,7 @@ PERTURB = {
     "appearance": {"max_age_s": 0.4, "frame_period_s": 1.0, "n_init": 1, "max_cosine_distance": 0.05, "gate_probability": 0.9999,
                    "max_iou_distance": 0.3, "gallery_budget": 1, "std_weight_position": 0.2,
                    "std_weight_velocity": 0.1, "birth_quantile": 0.5, "birth_min_count": 300,
-                   "report_coasting_s": 0.6},
+                   "report_coasting_s": 0.6, "colour_weight": 0.5},
 }
 
 
@@ -632,3 +632,67 @@ def test_appearance_reports_a_confirmed_track_on_its_prediction_for_report_coast
     plain = make_tracker(settings_for("appearance"))
     assert [len(plain.update(dets(f, [box(100 + 10 * f, 200)] if f != 5 else np.zeros((0, 4)), None,
                                   look if f != 5 else None))) for f in range(7)][5] == 0
+
+
+def _painted(boxes_colours, shape=(480, 640)):
+    """A grey frame with each box filled in its BGR colour."""
+    img = np.full((*shape, 3), 128, np.uint8)
+    for b, c in boxes_colours:
+        x1, y1, x2, y2 = (int(round(v)) for v in b)
+        img[y1:y2, x1:x2] = c
+    return img
+
+
+def _red_and_blue(colour_weight):
+    """A (red) and B (blue) stand side by side for 6 frames with CNN descriptors at cosine
+    distance 0.15 from each other, are both missed for 2 frames, then one person comes back
+    between them, red, with a descriptor nearer B's (distance ~0.01 against ~0.09 to A's).
+    Returns (id reported for the returning person, A's id, B's id, the trackers' last tracks)."""
+    rng = np.random.default_rng(5)
+    e_a = unit(rng)[0]
+    r = unit(rng)[0]
+    r -= (r @ e_a) * e_a
+    r /= np.linalg.norm(r)
+    e_b = 0.85 * e_a + np.sqrt(1 - 0.85 ** 2) * r           # cos(A, B) = 0.85
+    e_d = e_a + 3.0 * e_b
+    e_d /= np.linalg.norm(e_d)
+    assert 1 - e_d @ e_b < 0.03 and 1 - e_d @ e_a > 0.06     # the CNN prefers B
+    red, blue = (0, 0, 220), (220, 60, 0)
+    tr = make_tracker(settings_for("appearance", colour_weight=colour_weight))
+    ids = {}
+    for f in range(9):
+        if f < 6:
+            b = [box(200, 240), box(262, 240)]
+            d = dets(f, b, None, [e_a, e_b])
+            img = _painted([(b[0], red), (b[1], blue)])
+        elif f < 8:
+            d, img = dets(f, np.zeros((0, 4))), _painted([])
+        else:
+            b = [box(231, 240)]
+            d, img = dets(f, b, None, [e_d]), _painted([(b[0], red)])
+        out = tr.update(d, Frame(index=f, t=f * 0.2, bgr=img))
+        if f == 5:
+            ids = ids_of(out)
+    return ids_of(out)[0], ids[0], ids[1], out
+
+
+def test_appearance_colour_weight_tells_apart_people_the_cnn_confuses():
+    """With colour_weight the returning red person continues the red track although its CNN
+    descriptor is nearer the blue one's; with the CNN alone it takes the blue track."""
+    back, a, b, _ = _red_and_blue(0.0)
+    assert back == b
+    back, a, b, out = _red_and_blue(0.5)
+    assert back == a
+    # Track.embedding stays the CNN descriptor (unit length, the CNN's size), not the joined vector
+    (t,) = out
+    assert t.embedding.shape == (DIM,) and abs(np.linalg.norm(t.embedding) - 1) < 1e-5
+
+
+def test_appearance_colour_without_an_image_is_no_colour_match():
+    """No image (det.txt evaluation): the colour part is zero, the tracker still tracks, and
+    the tracker says it reads images only when colour_weight > 0."""
+    look = unit(np.random.default_rng(3))
+    tr = make_tracker(settings_for("appearance", colour_weight=0.15))
+    assert tr.reads_image and not make_tracker(settings_for("appearance")).reads_image
+    out = [tr.update(dets(f, [box(100 + 5 * f, 200)], None, look)) for f in range(6)]
+    assert {t.id for o in out for t in o} == {1} and len(out[-1]) == 1

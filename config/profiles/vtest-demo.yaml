@@ -23,10 +23,11 @@ export:
 tracking:
   tracker: appearance
   appearance:
-    # The first three chosen on PETS09-S2L1 with this profile's detections (in-sample there),
-    # checked on TUD-Campus with the same detector; with birth_quantile (not chosen on either)
-    # the setting holds on both (bench/results/realvideo.md, "demo" setting):
-    max_cosine_distance: 0.3  # DeepSORT's 0.2 was set for its own CNN; our MobileNetV2 descriptor's same-person distances spread wider
+    # max_cosine_distance, max_age_s, report_coasting_s and colour_weight chosen on PETS09-S2L1
+    # with this profile's detections (in-sample there), checked on TUD-Campus with the same
+    # detector; birth_quantile not chosen on either (bench/results/realvideo.md, "demo" setting):
+    max_cosine_distance: 0.2  # DeepSORT's value, against the colour-joined distance below
+    colour_weight: 0.15       # clothing colour per body band beside the CNN descriptor: the CNN alone separates the people of this crowd weakly
     max_age_s: 3.0            # people in this crowd stay hidden longer than 1.5 s
     report_coasting_s: 0.3    # bridge 1-2 missed detections (7 fps) on the prediction
     birth_quantile: 0.3       # tracks start from the upper 70 % of the scores seen (0.3 chosen on MOT15 det.txt for bytetrack, not here)

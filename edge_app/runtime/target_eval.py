@@ -128,7 +128,7 @@ def eval_target_seq(seq_dir: str, cfg, video: Optional[str] = None, ids: Optiona
         chosen = sorted(ids)
     per_id = []
     for pid in chosen:
-        outcomes, extra = replay_identity(perceived, gt, pid, info.fps, cfg)
+        outcomes, extra = replay_identity(perceived, gt, pid, info.fps, cfg, video=vpath)
         start = extra["selected_gt_frame"]
         fig = score_identity(pid, outcomes, gt, cfg.eval.target_success_px,
                              start_frame=start if start is not None else 1)  # never selected: all misses

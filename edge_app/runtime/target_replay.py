@@ -27,15 +27,39 @@ def _detections(p: dict) -> Detections:
     return Detections(p["boxes"], p["scores"], p["keypoints"], None, p["embeddings"], p["frame"])
 
 
-def replay_identity(perceived: list, gt: dict, pid: int, fps: float, cfg) -> tuple:
+class _VideoImages:
+    """The video's frames by index, read forward once (for a tracker that reads the image)."""
+
+    def __init__(self, video):
+        import cv2
+        self.cap = cv2.VideoCapture(str(video))
+        if not self.cap.isOpened():
+            raise FileNotFoundError(f"{video}: OpenCV cannot open this video")
+        self.k = -1
+
+    def get(self, index: int) -> np.ndarray:
+        while self.k < index:
+            ok, bgr = self.cap.read()
+            if not ok:
+                raise ValueError(f"video ended at frame {self.k + 1}; the replay needs frame {index}")
+            self.k += 1
+        return bgr
+
+    def close(self):
+        self.cap.release()
+
+
+def replay_identity(perceived: list, gt: dict, pid: int, fps: float, cfg, video=None) -> tuple:
     """``(outcomes, extra)``: a :class:`FrameOutcome` per loop frame, and the selection
-    frame / track id plus the target stage's counters."""
+    frame / track id plus the target stage's counters. ``video``: the sequence's video, read
+    only when the tracker reads the image (the appearance tracker's colour part)."""
     from edge_app.runtime.reid_workers import TargetReID
     from edge_app.tracking import make_tracker
 
     if cfg.reid.selection.mode != "none":   # the protocol selects the person (a profile may pick one at start)
         cfg = replace(cfg, reid=replace(cfg.reid, selection=replace(cfg.reid.selection, mode="none")))
     tracker = make_tracker(cfg.tracking)
+    images = _VideoImages(video) if video is not None and getattr(tracker, "reads_image", False) else None
     reid = TargetReID(cfg, embedder=None, start=False)
     outcomes, selected, who, owners = [], None, {}, {}
     prev_reids = 0
@@ -44,7 +68,7 @@ def replay_identity(perceived: list, gt: dict, pid: int, fps: float, cfg) -> tup
         shape = tuple(p["shape"])
         if blank is None or blank.shape != shape:
             blank = np.zeros(shape, np.uint8)  # the stage reads the image shape only (maps are given)
-        frame = Frame(index=p["frame"], t=p["frame"] / fps, bgr=blank)
+        frame = Frame(index=p["frame"], t=p["frame"] / fps, bgr=blank if images is None else images.get(p["frame"]))
         det = _detections(p)
         tracks = tracker.update(det, frame)
         g = gt.get(p["frame"] + 1, {})
@@ -76,4 +100,6 @@ def replay_identity(perceived: list, gt: dict, pid: int, fps: float, cfg) -> tup
              "evidence": [[round(t, 3), who.get((t, i), 0), round(sc, 4), None if mg is None else round(mg, 4), pl]
                           for t, i, sc, mg, pl in reid.machine.log]}
     reid.close(0.0)
+    if images is not None:
+        images.close()
     return outcomes, extra

@@ -19,7 +19,12 @@ confirmed tracks are deleted after ``max_age_s`` seconds without a match (A_max:
 whole frames of the frame clock lasting that long). Reported: confirmed
 tracks matched this frame (and, with ``report_coasting_s``, confirmed tracks coasting that
 long, on their prediction), with ``Track.embedding`` = the gallery descriptor that best
-matches this frame's descriptor. Without descriptors (``detections.embeddings`` is None)
+matches this frame's descriptor. With ``colour_weight`` w > 0 and the frame's image, each
+descriptor is joined by the person's clothing colour (HSV histograms of head, torso and legs,
+:func:`~edge_app.inference.colour.colour_descriptors`) so that one dot product gives
+(1 - w) x the CNN cosine + w x the mean band cosine; the gallery keeps the joined vectors and
+``Track.embedding`` stays the CNN part. A frame without an image (or a box without pixels) has
+no colour: its colour part is zero, which counts as no colour match. Without descriptors (``detections.embeddings`` is None)
 the cascade uses ``1 - IoU`` (still Mahalanobis-gated), i.e. motion only. The lifecycle is
 :class:`~edge_app.tracking.engine.TrackerEngine`'s.
 """
@@ -30,6 +35,7 @@ from typing import Optional
 
 import numpy as np
 
+from edge_app.inference.colour import colour_descriptors
 from edge_app.tracking.assignment import chi2_gate, iou_matrix
 from edge_app.tracking.boxes import xyah_to_xyxy, xyxy_to_xyah
 from edge_app.tracking.engine import FrameContext, Rule, Stage, TrackerEngine
@@ -42,6 +48,7 @@ from edge_app.tracking.xyah_filter import XyahFilter
 from edge_app.types import Track
 
 BOX_DOF = 4
+COLOUR_SPACE = "hsv"   # hue x saturation + grey levels: issue 15's best band colour on PETS09 gt crops
 
 
 @dataclass
@@ -61,7 +68,13 @@ class AppearanceTracker(TrackerEngine):
         s = self.settings = settings or AppearanceSettings()
         self.filter = XyahFilter(s.std_weight_position, s.std_weight_velocity)
         self.gate = chi2_gate(BOX_DOF, s.gate_probability)
+        self._colour_dim = colour_descriptors(np.zeros((1, 1, 3), np.uint8), np.zeros((1, 4)), COLOUR_SPACE)[0].size
         super().__init__(s.frame_period_s, min_box_px)
+
+    @property
+    def reads_image(self) -> bool:
+        """Whether ``update`` uses the frame's image (the colour part)."""
+        return self.settings.colour_weight > 0
 
     def gallery(self, track_id: int) -> np.ndarray:
         """The stored descriptors of a live track, oldest first ``[K, D]``."""
@@ -73,12 +86,34 @@ class AppearanceTracker(TrackerEngine):
     def reset(self):
         super().reset()
         self._scale = ScoreQuantiles()
+        self._bgr = None
+
+    def update(self, detections, frame=None) -> list[Track]:
+        self._bgr = None if frame is None else frame.bgr   # the colour part reads this frame's image
+        try:
+            return super().update(detections, frame)
+        finally:
+            self._bgr = None
 
     def _context(self, detections, boxes, dt) -> AppearanceFrame:
         if self.settings.birth_quantile > 0:
             self._scale.add(detections.scores)
         emb = None if detections.embeddings is None else np.asarray(detections.embeddings, np.float32)
+        if emb is not None and self.settings.colour_weight > 0:
+            emb = self._with_colour(emb, boxes)
         return AppearanceFrame(detections, boxes, dt, self._frame_count, emb=emb, xyah=xyxy_to_xyah(boxes))
+
+    def _with_colour(self, emb: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+        """``[N, D + 3C]``: sqrt(1 - w) x the CNN descriptor, sqrt(w / 3) x the three band
+        histograms (each unit length, zero where unknown)."""
+        w = self.settings.colour_weight
+        if self._bgr is None:
+            col = np.zeros((len(emb), self._colour_dim), np.float32)
+        else:
+            col = colour_descriptors(self._bgr, boxes, COLOUR_SPACE).reshape(len(emb), -1)
+            col = np.nan_to_num(col, nan=0.0)
+        return np.concatenate([np.sqrt(1.0 - w) * emb, np.sqrt(w / 3.0) * col], axis=1).astype(np.float32)
+
 
     def _predict(self, ctx: AppearanceFrame):
         st = self._store
@@ -134,8 +169,17 @@ class AppearanceTracker(TrackerEngine):
         if r.gallery is None:
             r.gallery = Gallery(self.settings.gallery_budget, v.shape[0])
         stored = r.gallery.view()
-        r.embedding = stored[int(np.argmax(stored @ v))].copy() if r.gallery.count else v.copy()
+        best = stored[int(np.argmax(stored @ v))] if r.gallery.count else v
+        r.embedding = self._cnn_part(best)
         r.gallery.add(v)
+
+    def _cnn_part(self, v: np.ndarray) -> np.ndarray:
+        """The CNN descriptor of a (possibly colour-joined) gallery vector, unit length again."""
+        w = self.settings.colour_weight
+        if w <= 0:
+            return v.copy()
+        n = len(v) - self._colour_dim
+        return (v[:n] / np.sqrt(1.0 - w)).astype(np.float32)
 
     def _birth_rows(self, ctx: AppearanceFrame, unmatched: np.ndarray) -> np.ndarray:
         s = self.settings

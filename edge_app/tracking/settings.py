@@ -147,6 +147,11 @@ class AppearanceSettings:
                                        min=0.0, source="DeepSORT Kalman filter")
     std_weight_velocity: float = param(1.0 / 160, "velocity process noise, fraction of box height",
                                        min=0.0, source="DeepSORT Kalman filter")
+    colour_weight: float = param(0.0, "share of the clothing-colour distance (HSV histograms per body band, "
+                                 "inference/colour.py, from the frame's image) in the appearance cost: "
+                                 "(1 - w) x CNN cosine distance + w x colour distance, against the same "
+                                 "max_cosine_distance; 0: the CNN descriptor only", min=0.0, max=0.9,
+                                 source="DeepSORT code (CNN descriptor only)")
 
 
 @dataclass
