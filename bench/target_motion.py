@@ -138,6 +138,52 @@ def run_sequence(seq: str, cfg, min_frames: int) -> dict:
             "min_frames": min_frames, **summarise(per_id), "per_identity": per_id}
 
 
+# (name, what, reid.target overrides): the motion levers one by one
+CONFIGS = [
+    ("chosen", "the defaults: gate handover (5 s from the last sighting, 1.5 m cap) and tracklet link (5 s after "
+     "the tracker's max age)", {}),
+    ("no-link", "gate handover only (main before the link)", {"link_s": 0.0}),
+    ("no-handover", "tracklet link only", {"handover_s": 0.0}),
+    ("no-motion", "neither", {"handover_s": 0.0, "link_s": 0.0}),
+    ("handover-8s", "gate handover window 8 s from the last sighting (= 5 s after the tracker's max age 3 s)",
+     {"handover_s": 8.0}),
+    ("loose-gate", "gate capped at 2.5 m, appearance guard -0.1", {"handover_max_gate_m": 2.5, "handover_margin": -0.1}),
+    ("link-10s", "tracklet link for 10 s after the tracker's max age", {"link_s": 10.0}),
+    ("link-1.5mps", "tracklet link reach grown at 1.5 m/s (not max_speed_mps 2)", {"max_speed_mps": 1.5}),
+    ("link-frames-1", "handover_frames 1 (gate and link)", {"handover_frames": 1}),
+]
+
+
+def table(results: list) -> str:
+    seqs = list(dict.fromkeys(r["sequence"] for _, _, rows in results for r in rows))
+    lines = ["| config | " + " | ".join(seqs) + " | total wrong / correct |", "|---|" + "---|" * (len(seqs) + 1)]
+    f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+    for name, _, rows in results:
+        by = {r["sequence"]: r for r in rows}
+        cells = [f"{f(by[s]['mean_reid_success_rate'])} ({by[s]['wrong_reidentifications']} / "
+                 f"{by[s]['correct_reidentifications']})" if s in by else "-" for s in seqs]
+        w = sum(r["wrong_reidentifications"] for r in rows)
+        c = sum(r["correct_reidentifications"] for r in rows)
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {w} / {c} |")
+    return "\n".join(lines)
+
+
+def write_md(path: Path, results: list, min_frames: int) -> None:
+    ids = {r["sequence"]: r["identities"] for _, _, rows in results[:1] for r in rows}
+    what = "\n".join(f"- `{n}`: {w}" for n, w, _ in results)
+    path.write_text(
+        "# Motion re-identification alone, on every MOT15 sequence here (bench/target_motion.py)\n\n"
+        "Cells: mean reid_success (wrong / correct re-identifications) over the identities with at least "
+        f"{min_frames} visible loop frames (5 Hz): " + ", ".join(f"{s} {n}" for s, n in ids.items()) + ". "
+        "The model is never ready: every re-identification is a gate handover or a tracklet link. "
+        "PETS09-S2L1 and TUD-Campus: our detector (the demo profile, cached perception) with descriptors "
+        "(the appearance guard on); the others: the shipped det.txt, no images, so motion only (calibration "
+        "off) and the demo tracker without descriptors (its cascade on 1 - IoU). ETH-*, KITTI-* are filmed "
+        "from a moving platform: image-plane motion there is not the walkers' own. The motion settings were "
+        "set on PETS09-S2L1 (in-sample); the det.txt sequences played no part in choosing them.\n\n"
+        + what + "\n\n" + table(results) + "\n")
+
+
 def _value(v: str):
     try:
         return json.loads(v)
@@ -149,11 +195,28 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seqs", nargs="+", default=list(VIDEO_SEQS) + DET_SEQS)
     ap.add_argument("--set", action="append", default=[], help="reid.target KEY=VALUE (repeatable)")
-    ap.add_argument("--min-frames", type=int, default=25, help="visible loop frames an identity needs (25 = 5 s)")
+    ap.add_argument("--min-frames", type=int, default=10, help="visible loop frames an identity needs (10 = 2 s)")
     ap.add_argument("--name", default="chosen")
     ap.add_argument("--out", default=None, help="write <out>.json / .md (default: print only)")
     ap.add_argument("-v", action="store_true", help="every re-identification")
+    ap.add_argument("--ablation", action="store_true", help="every configuration of CONFIGS; writes "
+                    "bench/results/target_motion.md")
     a = ap.parse_args()
+    if a.ablation:
+        results = []
+        for name, what, over in CONFIGS:
+            cfg = _cfg(over)
+            rows = [run_sequence(seq, cfg, a.min_frames) for seq in a.seqs]
+            for r in rows:
+                for p in r["per_identity"]:
+                    p.pop("timeline", None)
+            results.append((name, what, rows))
+            print(table(results[-1:]).splitlines()[-1], flush=True)
+        (RESULTS / "target_motion.json").write_text(json.dumps(
+            [{"name": n, "what": w, "rows": rows} for n, w, rows in results], indent=1, default=float) + "\n")
+        write_md(RESULTS / "target_motion.md", results, a.min_frames)
+        print(table(results))
+        return 0
     over = {k: _value(v) for k, v in (s.split("=", 1) for s in a.set)}
     cfg = _cfg(over)
     rows = []

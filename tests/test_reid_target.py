@@ -696,3 +696,35 @@ def test_no_link_when_someone_else_could_be_the_new_track():
     out.step([new], IMG, False, t=3.4)
     out.step([new], IMG, False, t=3.6)
     assert out.state == LOST and out.links == 0
+
+
+def test_the_gate_is_kept_in_the_map_frame_while_the_robot_drives():
+    """The target stands 3 m ahead; while it is hidden the robot drives 2 m towards it. In
+    the camera frame the target is then 2 m nearer: the gate (0.5 m + 1 m/s * 1.8 s, at most
+    1.5 m) around the map-frame prediction takes the new track where the target stands, and
+    not a stranger where the target stood in the camera's view (2 m off in the map)."""
+    from edge_app.runtime.reid_workers import TargetReID
+
+    tgt = dict(OCBP_ONLY, handover_s=5.0, handover_frames=1, lost_after_s=0.0, handover_heading_error_mps=10.0)
+    img = np.zeros(IMG, np.uint8)
+
+    def pose(x):
+        p = np.eye(4)
+        p[0, 3] = x
+        return p
+
+    for who, z, expect in ((9, 1.0, REIDENTIFIED), (10, 3.0, LOST)):
+        reid = TargetReID(facade_cfg(target=tgt), embedder=None, start=False)   # the default tracker: 1.5 s
+        a = box_track(1, 200.0, 0)
+        a.xyz = np.array([0.0, 0.0, 3.0])
+        reid.update(Frame(0, 0.0, img), [a], None, robot_pose=pose(0.0))
+        reid.select(1)
+        for k in range(1, 6):
+            reid.update(Frame(k, 0.2 * k, img), [a], None, robot_pose=pose(0.0))
+        for k in range(6, 12):                                   # hidden; the robot drives 2 m
+            reid.update(Frame(k, 0.2 * k, img), [], None, robot_pose=pose(2.0 * (k - 5) / 6))
+        new = box_track(who, 200.0, 0)
+        new.xyz = np.array([0.0, 0.0, z])
+        s = reid.update(Frame(14, 2.8, img), [new], None, robot_pose=pose(2.0), boxes=np.stack([new.box]))
+        assert s.state == expect and reid.machine.handovers == (expect == REIDENTIFIED)
+        reid.close(0.0)

@@ -11,6 +11,7 @@ with doubling back-off; meanwhile ``stats()['degraded']`` is true and no re-ID h
 from __future__ import annotations
 
 import collections
+import dataclasses
 import logging
 import threading
 import time
@@ -170,11 +171,13 @@ class TargetReID:
             self._last_tracks = list(tracks)
             res = self.results.take()
             m = self.machine
+            pose = None if robot_pose is None or pose_stale else pose_from_message(robot_pose)
+            in_map = self._in_map(tracks, pose, pose_stale)
             if res is not None:
                 gen, t_submit, scores = res
                 self.reid_lag_ms.append((time.monotonic() - t_submit) * 1000.0)
-                m.apply_scores(gen, scores, tracks, descriptors, t=frame.t)
-            plan = m.step(tracks, frame.bgr.shape, self.model_ready(), t=frame.t, descriptors=descriptors,
+                m.apply_scores(gen, scores, in_map, descriptors, t=frame.t)
+            plan = m.step(in_map, frame.bgr.shape, self.model_ready(), t=frame.t, descriptors=descriptors,
                           workers_ok=not self._degraded(), boxes=boxes)
             by_id = {t.id: t for t in tracks}
             self._submit(plan, frame, by_id, feature_maps)
@@ -182,7 +185,6 @@ class TargetReID:
             measured = target is not None and target.det_index is not None
             xyz_map = None
             if measured and target.xyz is not None and not pose_stale:
-                pose = None if robot_pose is None else pose_from_message(robot_pose)
                 xyz_map = self.geometry.to_map(target.xyz, pose)
             if measured:
                 self._measured_t = frame.t
@@ -200,6 +202,17 @@ class TargetReID:
                                covariance_map=None if pos is None or pose_stale else f.p[:3, :3].tolist(),
                                predicted_s=None if pos is None or coast is None else coast,
                                max_coast_s=self.s.transform.max_coast_s)
+
+    def _in_map(self, tracks: list, pose, pose_stale: bool) -> list:
+        """The tracks as the state machine sees them: positions in the map frame, so that the
+        gate, the plausibility reach and the tracklet link measure where people are, not where
+        they are from a robot that moved or turned while the target was hidden. Without a
+        pose (``pose_stale``) a frame has no metric positions (the machine uses foot points)."""
+        out = []
+        for t in tracks:
+            xyz = None if pose_stale or t.xyz is None else self.geometry.to_map(t.xyz, pose)
+            out.append(t if xyz is None and t.xyz is None else dataclasses.replace(t, xyz=xyz))
+        return out
 
     def _submit(self, plan, frame: Frame, by_id: dict, feature_maps) -> None:
         """This frame's training sample and scoring job, to the workers."""
