@@ -130,6 +130,20 @@ def prep(x: np.ndarray, centre: bool) -> np.ndarray:
     return x
 
 
+def whiten(x: np.ndarray, dims: int = 32, shrink: float = 1.0) -> np.ndarray:
+    """PCA whitening per part over all the sequence's crops (stands for everyone seen):
+    the top ``dims`` directions, each divided by sqrt(its variance + shrink * mean variance)."""
+    x = l2(x.astype(np.float64) if x.ndim == 3 else x[:, None].astype(np.float64))
+    out = []
+    for p in range(x.shape[1]):
+        a = x[:, p] - x[:, p].mean(axis=0)
+        _, s, vt = np.linalg.svd(a, full_matrices=False)
+        d = min(dims, len(s))
+        var = s[:d] ** 2 / len(a)
+        out.append(a @ vt[:d].T / np.sqrt(var + shrink * var.mean()))
+    return l2(np.stack(out, axis=1))
+
+
 def sim_matrix(parts: list) -> np.ndarray:
     """Mean over parts (and over the listed descriptors) of the cosine between crops."""
     total = None
@@ -230,6 +244,8 @@ def variants(f: dict) -> dict:
         "map 4 stripes": [(prep(stripes(m, 4), False), 1.0)],
         "map 4 stripes centred": [(prep(stripes(m, 4), True), 1.0)],
         "map 8 rows centred": [(prep(stripes(m, 8), True), 1.0)],
+        "cnn whitened (PCA 32)": [(whiten(f["cnn"]), 1.0)],
+        "map 4 stripes whitened (PCA 32)": [(whiten(stripes(m, 4)), 1.0)],
         "final pre-ReLU6 centred": [(prep(f["final_preact"].mean(axis=(2, 3)), True), 1.0)],
         "final pre-ReLU6 4 stripes centred": [(prep(stripes(f["final_preact"], 4), True), 1.0)],
     }
@@ -297,6 +313,37 @@ def ocbp_verification(f: dict, reid_settings, min_gap: int, ks) -> dict:
     return {k: {n: np.asarray(v) for n, v in d.items()} for k, d in out.items()}
 
 
+def ridge_verification(f: dict, min_gap: int, ks, lam: float = 1.0) -> dict:
+    """A metric learned from the target vs everyone else seen: class-balanced kernel ridge
+    regression to +1 (the target's gallery) / -1 (the others' crops up to the gallery's end) on
+    centred 4-stripe map + HSV band features; the queries' outputs averaged over K crops."""
+    pid, frame = f["pid"], f["frame"]
+    x = np.concatenate([prep(stripes(f["map"], 4), True).reshape(len(pid), -1) / 2.0,
+                        prep(f["colour_hsv"], True).reshape(len(pid), -1) / np.sqrt(3.0)], axis=1)
+    first_seen = {q: frame[pid == q].min() for q in np.unique(pid)}
+    out = {k: {"pos": [], "known": [], "new": []} for k in ks}
+    for p in np.unique(pid):
+        fr = np.sort(frame[pid == p])
+        if len(fr) < 4:
+            continue
+        cut = fr[len(fr) // 2 - 1]
+        train = np.flatnonzero(frame <= cut)
+        y = np.where(pid[train] == p, 1.0, -1.0)
+        if (y > 0).sum() < 2 or (y < 0).sum() < 2:
+            continue
+        w8 = np.where(y > 0, 0.5 / (y > 0).sum(), 0.5 / (y < 0).sum()) * len(y)
+        a = x[train]
+        alpha = np.linalg.solve((a @ a.T) * w8[:, None] + lam * np.eye(len(y)), w8 * y)
+        w = a.T @ alpha
+        for q in np.unique(pid):
+            qs = np.flatnonzero((pid == q) & (frame >= cut + min_gap))
+            sc = x[qs[np.argsort(frame[qs])]] @ w
+            for k in ks:
+                tr = np.convolve(sc, np.ones(k) / k, mode="valid") if len(sc) >= k else sc[:0]
+                out[k]["pos" if q == p else "known" if first_seen[q] <= cut else "new"].extend(tr.tolist())
+    return {k: {n: np.asarray(v) for n, v in d.items()} for k, d in out.items()}
+
+
 def ccf_figures(sim: np.ndarray, is_target: np.ndarray, moment: np.ndarray) -> dict:
     """ccf protocol by nearest neighbour: margin = max cosine to the target's crops of moments
     1-10 minus max cosine to the others' of moments 1-10; correct = margin > 0 on a target
@@ -340,6 +387,8 @@ def run(args) -> dict:
     for seq, f in per_seq.items():
         for k, v in ocbp_verification(f, cfg.reid, args.min_gap, args.k).items():
             results.setdefault("OCBP score (6 band parts of the final map)", {}).setdefault(seq, {})[f"K{k}-known"] = v
+        for k, v in ridge_verification(f, args.min_gap, args.k).items():
+            results.setdefault("one-vs-rest ridge (4 stripes + HSV, centred)", {}).setdefault(seq, {})[f"K{k}-known"] = v
         for name, parts in variants(f).items():
             sim = sim_matrix(parts)
             r = retrieval(sim, f["pid"], f["frame"], args.min_gap)
@@ -381,7 +430,8 @@ def report(res: dict, args) -> tuple:
                   "known = negatives are the people seen before the gallery ended; all = everyone else seen "
                   "up to the query (not the query's own person). max pos / known / new: highest margin of the "
                   "target / a person seen before / a person first seen later. The OCBP row's figures are its "
-                  "scores (0-1), not margins: trained on the target's gallery vs the people seen by then.", "",
+                  "scores (0-1), not margins: trained on the target's gallery vs the people seen by then; the "
+                  "ridge row's are its regression outputs (+1 target, -1 others).", "",
                   "| descriptor | K | negatives | TPR@0 | held out TPR, false accepts | TPR@1% | max pos | max known | max new |",
                   "|---|---|---|---|---|---|---|---|---|"]
         for name, per in res["results"].items():
