@@ -313,6 +313,45 @@ def ocbp_verification(f: dict, reid_settings, min_gap: int, ks) -> dict:
     return {k: {n: np.asarray(v) for n, v in d.items()} for k, d in out.items()}
 
 
+FIRST_FLOORS = (0.0, 0.1, 0.2, 0.3, 0.4)
+FIRST_DESCRIPTORS = ("cnn centred", "map 4 stripes centred", "block16_160_s32 4 stripes centred",
+                     "colour hsv centred", "map 4 stripes centred + colour hsv centred")
+
+
+def first_acceptance(sim: np.ndarray, pid: np.ndarray, frame: np.ndarray, min_gap: int, k: int, floor: float) -> dict:
+    """The decision as it happens: per target, the K-crop windows of every person after the
+    gallery (+ min_gap) in time order; the first window whose margin (negatives: everyone
+    else seen so far) is above ``floor`` and above every other person's earlier window in
+    this absence is the re-identification. Counts of targets: correct, wrong, none."""
+    out = {"correct": [], "wrong": [], "none": []}
+    for p in np.unique(pid):
+        mine = np.flatnonzero(pid == p)
+        fr = np.sort(frame[mine])
+        if len(fr) < 4:
+            continue
+        cut = fr[len(fr) // 2 - 1]
+        gal = mine[frame[mine] <= cut]
+        events = []
+        for q in np.unique(pid):
+            qs = np.flatnonzero((pid == q) & (frame >= cut + min_gap))
+            qs = qs[np.argsort(frame[qs])]
+            m = []
+            for i in qs:
+                oth = (pid != p) & (pid != q) & (frame <= frame[i] - 1)
+                m.append(sim[i, gal].max() - (sim[i, oth].max() if oth.any() else -1.0))
+            events += [(frame[qs[j]], int(q), float(np.mean(m[j - k + 1:j + 1]))) for j in range(k - 1, len(m))]
+        best_other, got = -np.inf, None
+        for _, q, m in sorted(events):
+            if m > floor and m > best_other:
+                got = q
+                break
+            if q != p:
+                best_other = max(best_other, m)
+        key = "none" if got is None else "correct" if got == p else "wrong"
+        out[key].append(int(p) if got in (None, p) else f"{int(p)}->{got}")
+    return out
+
+
 def ridge_verification(f: dict, min_gap: int, ks, lam: float = 1.0) -> dict:
     """A metric learned from the target vs everyone else seen: class-balanced kernel ridge
     regression to +1 (the target's gallery) / -1 (the others' crops up to the gallery's end) on
@@ -396,7 +435,11 @@ def run(args) -> dict:
                 for neg in ("known", "all"):
                     r[f"K{k}-{neg}"] = verification(sim, f["pid"], f["frame"], args.min_gap, k, neg)
             results.setdefault(name, {})[seq] = r
-    return {"results": results, "people": {s: int(len(np.unique(f["pid"]))) for s, f in per_seq.items()},
+    f = per_seq["PETS09-S2L1"]
+    vs = variants(f)
+    first = {name: {str(fl): first_acceptance(sim_matrix(vs[name]), f["pid"], f["frame"], args.min_gap, 5, fl)
+                    for fl in FIRST_FLOORS} for name in FIRST_DESCRIPTORS}
+    return {"results": results, "first": first, "people": {s: int(len(np.unique(f["pid"]))) for s, f in per_seq.items()},
             "crops": {s: int(len(f["pid"])) for s, f in per_seq.items()}}
 
 
@@ -455,6 +498,18 @@ def report(res: dict, args) -> tuple:
                     lines.append(f"| {name} | {k} | {neg} | {row['tpr_at_0']} | {row['held_out_tpr']}, "
                                  f"{row['held_out_false_accepts']} | {row['tpr_at_far_1pct']} | {mp} | "
                                  f"{row['max_known']} | {row['max_new']} |")
+    lines += ["", "## First acceptance per target, PETS09-S2L1 (K 5, negatives: everyone seen so far)", "",
+              "The decision as it happens (`first_acceptance`): the first track window above the floor and "
+              "above every other person's earlier window in the absence re-identifies. Targets (of 19) "
+              "correct / wrong (target -> person taken) / none. Floors chosen and reported on PETS09 "
+              "(TUD-Campus has no return 40 frames after a gallery).", "",
+              "| descriptor | " + " | ".join(f"floor {fl}" for fl in FIRST_FLOORS) + " |",
+              "|---|" + "---|" * len(FIRST_FLOORS)]
+    for name, per in res["first"].items():
+        cells = [f"{len(v['correct'])} / {len(v['wrong'])} / {len(v['none'])}"
+                 + (f" ({', '.join(v['wrong'])})" if v["wrong"] else "") for v in per.values()]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    js["first_acceptance"] = res["first"]
     return "\n".join(lines) + "\n", js
 
 
