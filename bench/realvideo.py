@@ -10,7 +10,8 @@ merges them into ``bench/results/realvideo.{json,md}``)::
     PYTHONPATH=. .venv-bench/bin/python bench/realvideo.py track
     # 3. Ultralytics' own `track` (bytetrack.yaml, botsort.yaml), same weights and input size
     PYTHONPATH=. .venv-bench/bin/python bench/realvideo.py ultralytics
-    # 4. the table
+    # 4. the colour part's cost beside the embed stage (a ratio), then the table
+    .venv/bin/python bench/realvideo.py colour-cost
     .venv/bin/python bench/realvideo.py report
 
 Stage 1 runs our detector and re-ID embedder over every frame exactly as the main loop's
@@ -285,6 +286,39 @@ def ultralytics_stage(settings: dict, seqs: list, max_frames, trackers=("bytetra
     print(f"wrote {CACHE / 'ultralytics.json'}")
 
 
+# --------------------------------------------------------------------------- colour cost
+
+def colour_cost_stage(seq: str = "PETS09-S2L1", frames: int = 300, every: int = 3) -> None:
+    """The appearance tracker's colour part (HSV per body band) beside the CNN embed stage, on
+    the same frames and cached demo boxes, interleaved (one load for both): a ratio, not Hz."""
+    from edge_app.inference.colour import colour_descriptors
+    from edge_app.inference.embedder import Embedder
+    from edge_app.tracking.appearance import COLOUR_SPACE
+
+    cfg = load_cfg(DEFAULT_SETTINGS["demo"])
+    embedder = Embedder(str(ROOT / cfg.export.models_dir), cfg.embedder, cfg.inference)
+    dets, _ = load_cached("demo", seq)
+    video = VideoFrames(video_of(seq, cfg.export.cache_dir))
+    emb_s, col_s, persons = [], [], 0
+    for d in dets[:frames]:
+        bgr = video.read(d.frame_index - 1)
+        if d.frame_index % every or not len(d.boxes):
+            continue
+        t0 = time.perf_counter()
+        embedder.embed(bgr, d.boxes)
+        t1 = time.perf_counter()
+        colour_descriptors(bgr, d.boxes, COLOUR_SPACE)
+        emb_s.append(t1 - t0)
+        col_s.append(time.perf_counter() - t1)
+        persons += len(d.boxes)
+    video.close()
+    out = {"sequence": seq, "frames": len(emb_s), "persons": persons,
+           "embed_ms_p50": 1e3 * float(np.median(emb_s)), "colour_ms_p50": 1e3 * float(np.median(col_s)),
+           "colour_over_embed": float(np.sum(col_s) / np.sum(emb_s)), "load": list(os.getloadavg())}
+    (CACHE / "colour_cost.json").write_text(json.dumps(out, indent=1))
+    print(out)
+
+
 # --------------------------------------------------------------------------- stage 4: report
 
 KEYS = ("HOTA", "DetA", "AssA", "LocA", "MOTA", "IDF1", "IDs", "Rcll", "Prcn")
@@ -341,6 +375,13 @@ def report_stage() -> None:
                                           "margin": ours[1] - theirs[1],
                                           "beats_by_0.01": bool(ours[1] - theirs[1] >= tb.HOTA_MARGIN)}
         lines.append("")
+    cost = json.loads((CACHE / "colour_cost.json").read_text()) if (CACHE / "colour_cost.json").exists() else None
+    if cost:
+        lines += [f"Colour part of the appearance tracker (demo profile's `colour_weight`) beside the CNN embed "
+                  f"stage, same {cost['frames']} {cost['sequence']} frames and {cost['persons']} cached boxes, "
+                  f"interleaved at load {cost['load'][0]:.1f}: colour p50 {cost['colour_ms_p50']:.1f} ms a frame, "
+                  f"embed p50 {cost['embed_ms_p50']:.1f} ms; colour / embed = {cost['colour_over_embed']:.2f} "
+                  "(`realvideo.py colour-cost`).", ""]
     lines += ["Goal (our best beats boxmot's best by HOTA >= 0.01, same detections):", "", "```",
               json.dumps(goals, indent=2), "```", ""]
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -352,7 +393,7 @@ def report_stage() -> None:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("stage", choices=["detect", "track", "ultralytics", "report"])
+    ap.add_argument("stage", choices=["detect", "track", "ultralytics", "colour-cost", "report"])
     ap.add_argument("--setting", action="append", help="NAME=CONFIG.yaml: another detector setting")
     ap.add_argument("--only", nargs="+", help="only these settings (names)")
     ap.add_argument("--seq", nargs="+", default=SEQUENCES)
@@ -369,6 +410,8 @@ def main(argv=None):
         track_stage(settings, args.seq)
     elif args.stage == "ultralytics":
         ultralytics_stage(settings, args.seq, args.max_frames)
+    elif args.stage == "colour-cost":
+        colour_cost_stage()
     else:
         report_stage()
 
