@@ -36,8 +36,10 @@ from edge_app.tracking.mot_io import keep_rows, read_gt  # noqa: E402
 from export.data import vtest_path  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data" / "mot15"
-BAND_125 = {"enabled": True, "top": 0.15, "bottom": 0.6, "width": 960, "height": 352}   # 1.25x the frame
-BAND_100 = {"enabled": True, "top": 0.15, "bottom": 0.6, "width": 768, "height": 288}   # native scale
+# 1.25x the frame: the rows fitted on PETS09-S2L1, as first measured (the frame's width fills the graph)
+BAND_125 = {"enabled": True, "top": 0.15, "bottom": 0.6, "width": 960, "height": 352, "margin_px": 0}
+BAND_100 = {"enabled": True, "top": 0.15, "bottom": 0.6, "width": 768, "height": 288, "margin_px": 0}   # native
+BAND_M16 = dict(BAND_125, margin_px=16)   # the same rows inside a 16 px margin (1.21x)
 # models folder -> the detector settings its export needs (several settings share a folder)
 EXPORTS = {
     "m640": {"imgsz": 640, "cpu_precision": "int8", "band": BAND_125},
@@ -56,8 +58,11 @@ SETTINGS = {
     "640 + band 1.25x, int8": ("m640", {"imgsz": 640, "cpu_precision": "int8", "band": BAND_125}),
     "640 + band 1.0x, int8": ("m640b100", {"imgsz": 640, "cpu_precision": "int8", "band": BAND_100}),
     # the same band graph, placed from the full pass's own people (no gt, no fixed rows)
+    "640 + band 1.21x margin 16, int8": ("m640", {"imgsz": 640, "cpu_precision": "int8", "band": BAND_M16}),
+    "640 + band auto margin 0, int8": ("m640", {"imgsz": 640, "cpu_precision": "int8",
+                                                "band": dict(BAND_125, placement="auto")}),
     "640 + band auto, int8": ("m640", {"imgsz": 640, "cpu_precision": "int8",
-                                       "band": dict(BAND_125, placement="auto")}),
+                                       "band": dict(BAND_M16, placement="auto")}),
 }
 THRESHOLDS = {"0.25": 0.25, "0.1": 0.1, "0.6": 0.6}
 FLOOR = 0.05   # detections kept for the precision/recall curve

@@ -68,6 +68,7 @@ detector:
     bottom: 0.5  # band bottom edge, fraction of the frame height
     width: 960  # band graph input width (the band is letterboxed into width x height; multiple of 32)
     height: 320  # band graph input height (multiple of 32)
+    margin_px: 16  # letterbox padding kept on every side of the band's rows inside its graph (input px): rows filling the graph to its border, or the frame's width filling it, lowered the band's person scores throughout (README 'Detector settings') [source: ours (half a stride-32 cell)]
     merge_iou: 0.5  # IoU above which a band detection and a full-frame one are the same person (OpenCV NMS over both passes) [source: ours]
     edge_px: 3.0  # band boxes within this many pixels of a band edge inside the frame are cut people and are dropped (the full-frame pass sees them whole) [source: ours]
     placement: fixed  # fixed: the band is top..bottom; auto: placed from the full-frame pass's own people (a ground-plane fit of box height against foot row over the first frames, see README 'Detector settings'), off until then and off where the full pass finds everyone large

@@ -80,12 +80,22 @@ def test_a_small_zone_taller_than_the_graph_keeps_the_rows_nearest_the_floor():
     bs = band()
     rows, why = place_band(found[:, 3], found[:, 3] - found[:, 1], W, H, scale, bs)
     top, bottom = rows[0] * H, rows[1] * H
-    assert bottom - top == pytest.approx(np.floor(352 / 1.25) - 2, abs=0.01)   # the graph at its own scale
+    # the graph at its own scale, inside its margin: (960 - 2 * 16) / 768 = 1.208x, 320 rows of input
+    nominal = (960 - 2 * bs.margin_px) / W
+    assert bs.margin_px == 16
+    assert bottom - top == pytest.approx(np.floor((352 - 2 * bs.margin_px) / nominal) - 2, abs=0.01)
     slope = PERSON / 10.0
     floor = np.quantile(found[:, 3] - found[:, 1], bs.auto_floor_quantile)
     assert bottom == pytest.approx(-200.0 + floor / slope + bs.edge_px, abs=2.0)
     assert top > 100                                        # the far rows above are left out
-    assert "rows at the graph's 1.25x: from row" in why
+    assert "rows at the graph's 1.21x: from row" in why
+    # letterboxed, those rows leave at least the margin of padding above and below them
+    from edge_app.inference.pose import band_rows, letterbox
+    y0, y1 = band_rows(H, dataclasses.replace(bs, top=rows[0], bottom=rows[1]))
+    _, lb = letterbox(np.zeros((y1 - y0, W, 3), np.uint8), (bs.width, bs.height), bs.margin_px)
+    assert lb.scale == pytest.approx(nominal)
+    assert min(lb.pad_x, lb.pad_y) >= bs.margin_px
+    assert lb.pad_y + (y1 - y0) * lb.scale <= bs.height - bs.margin_px + 0.5
 
 
 def test_no_band_where_the_full_pass_finds_everyone_large():
@@ -136,6 +146,24 @@ def test_auto_band_warms_up_then_places_and_holds_with_hysteresis():
     assert auto2.placements >= 2 and auto2.band() != first
 
 
+def test_a_sparse_scene_is_placed_on_the_frame_its_people_suffice():
+    """One confident person a frame: the band is placed on the frame the 15th arrives, not at the
+    next every-25-frames check (the far people would wait 5 s more for it)."""
+    scale = 640 / W
+    bs = band(auto_warmup_frames=10, auto_update_every=25)
+    rng = np.random.default_rng(2)
+    auto = AutoBand(bs)
+    for k in range(1, 41):
+        one = people(3.0, 40.0, rng.uniform(6, 14, 1))
+        auto.observe(one, np.full(len(one), 0.9), W, H, scale)
+        if len(auto._heights) < bs.auto_min_people:
+            assert auto.band() is None
+        elif auto.band() is not None:
+            break
+    assert len(auto._heights) == bs.auto_min_people and auto.band() is not None, auto.why
+    assert auto.frames == k < 10 + 25
+
+
 def test_the_small_people_gate_has_hysteresis():
     scale = 640 / W
     bs = band(auto_small_px=100.0, auto_hysteresis=0.05)
@@ -161,3 +189,22 @@ def test_low_scores_and_boxes_cut_by_the_frame_do_not_enter_the_fit():
     scores = np.r_[np.full(len(good) + 2, 0.9), np.full(5, 0.3)]
     auto.observe(boxes, scores, W, H, 640 / W)
     assert len(auto._feet) == len(good)
+
+
+def test_letterbox_keeps_its_margin_on_every_side():
+    """The band's rows are letterboxed inside a margin of padding: the frame's width no longer
+    fills the 960-wide graph (768 x 1.25), nor do tall rows fill its height."""
+    from edge_app.inference.pose import PAD_VALUE, letterbox
+
+    img = np.full((260, W, 3), 200, np.uint8)
+    blob, lb = letterbox(img, (960, 352), 16)
+    assert lb.scale == pytest.approx(min(320 / 260, 928 / W))
+    grey = PAD_VALUE / 255.0
+    content = np.argwhere(np.abs(blob[0, 0] - grey) > 1e-3)
+    (r0, c0), (r1, c1) = content.min(0), content.max(0)
+    assert min(r0, c0) >= 16 and r1 <= 352 - 17 and c1 <= 960 - 17
+    _, flush = letterbox(img, (960, 352))                  # no margin: the width fills the graph
+    assert flush.scale == pytest.approx(1.25) and flush.pad_x == 0
+    tall = np.full((300, W, 3), 200, np.uint8)              # rows that would fill the height
+    _, lt = letterbox(tall, (960, 352), 16)
+    assert lt.scale == pytest.approx(320 / 300) and lt.pad_y >= 16

@@ -18,6 +18,7 @@ detector:
     bottom: 0.6
     width: 960
     height: 352
+    margin_px: 0          # as first measured (the frame's width fills the graph): issue 15's figures rest on it
 export:
   models_dir: models/vtest-demo
 tracking:

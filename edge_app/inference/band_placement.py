@@ -89,7 +89,8 @@ def place_band(foot_rows: np.ndarray, heights: np.ndarray, frame_w: int, frame_h
     if fit is None:
         return None, "no ground-plane perspective in the people seen (height does not grow with the foot row)"
     bottom = min(float(frame_h), fit.foot_row_for(floor_px) + band.edge_px)
-    nominal = band.width / float(frame_w)                # band-input px per frame px, width-bound
+    # band-input px per frame px, width-bound inside the graph's margin
+    nominal = (band.width - 2 * band.margin_px) / float(frame_w)
     min_px = band.auto_min_px / nominal
     far_top = max(0.0, fit.foot_row_for(min_px) - min_px - band.edge_px)
     # the graph holds height / nominal frame rows at its nominal scale: a taller band would be
@@ -97,7 +98,7 @@ def place_band(foot_rows: np.ndarray, heights: np.ndarray, frame_w: int, frame_h
     # (the people just too small for the full pass, the nearest of the small ones)
     # (two rows short of it: the letterbox then keeps the exact width-bound scale; an exact fill
     # rounds the width to one pixel short, and the band's scores dropped by ~0.15 with it)
-    rows = float(np.floor(band.height / nominal) - 2)
+    rows = float(np.floor((band.height - 2 * band.margin_px) / nominal) - 2)
     top = max(far_top, bottom - rows)
     if bottom - top < min_px:
         return None, f"the rows where people are small ({top:.0f}-{bottom:.0f}) lie outside the frame"
@@ -119,6 +120,7 @@ class AutoBand:
         self.current: Optional[tuple[float, float]] = None
         self.why = "warming up"
         self.placements = 0     # how often the band was placed or moved (or switched off)
+        self._decided = False   # placed (or switched off) once from enough people
 
     def observe(self, boxes: np.ndarray, scores: np.ndarray, frame_w: int, frame_h: int,
                 full_scale: float) -> None:
@@ -132,15 +134,20 @@ class AutoBand:
         self._heights.extend((b[ok, 3] - b[ok, 1]).tolist())
         self.frames += 1
         due = self.frames - s.auto_warmup_frames
-        if due >= 0 and due % s.auto_update_every == 0:
+        # until the scene has shown enough people, every frame after the warm-up may place the
+        # band (not only every auto_update_every-th: the far people wait for it)
+        if due >= 0 and (not self._decided or due % s.auto_update_every == 0):
             self._update(frame_w, frame_h, full_scale)
 
     def _update(self, frame_w: int, frame_h: int, full_scale: float) -> None:
         new, why = place_band(np.asarray(self._feet), np.asarray(self._heights), frame_w, frame_h,
                               full_scale, self.settings, was_on=self.current is not None)
+        self._decided = self._decided or len(self._heights) >= self.settings.auto_min_people
         old = self.current
         moved = (new is None) != (old is None) or (
             new is not None and max(abs(new[0] - old[0]), abs(new[1] - old[1])) > self.settings.auto_hysteresis)
+        if new is None and old is None:
+            self.why = why      # still off: say the latest reason
         if moved or self.placements == 0:
             self.placements += 1
             self.current, self.why = new, why

@@ -44,15 +44,15 @@ class Letterbox:
         return out
 
 
-def letterbox(bgr: np.ndarray, size) -> tuple:
-    """Resize keeping aspect ratio and pad to ``size`` (an int: square; or ``(width, height)``);
-    returns (NCHW float32 RGB, Letterbox)."""
+def letterbox(bgr: np.ndarray, size, margin: int = 0) -> tuple:
+    """Resize keeping aspect ratio and pad to ``size`` (an int: square; or ``(width, height)``),
+    leaving at least ``margin`` pixels of padding on every side; returns (NCHW float32 RGB, Letterbox)."""
     if bgr is None or bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
         shape = None if bgr is None else (bgr.shape, bgr.dtype)
         raise ValueError(f"expected an HxWx3 uint8 BGR image, got {shape}")
     out_w, out_h = (size, size) if isinstance(size, (int, np.integer)) else (int(size[0]), int(size[1]))
     h, w = bgr.shape[:2]
-    scale = min(out_h / h, out_w / w)
+    scale = min((out_h - 2 * margin) / h, (out_w - 2 * margin) / w)
     nw, nh = int(round(w * scale)), int(round(h * scale))
     pad_x, pad_y = (out_w - nw) / 2.0, (out_h - nh) / 2.0
     left, top = int(round(pad_x - 0.1)), int(round(pad_y - 0.1))
@@ -162,7 +162,7 @@ def band_candidates(decoder: PoseDecoder, run, bgr: np.ndarray, band: BandSettin
     """Second pass: the band's rows letterboxed into the band graph (``run(blob) -> raw``);
     boxes touching a band edge that lies inside the frame (a person cut by it) are dropped."""
     y0, y1 = band_rows(bgr.shape[0], band)
-    blob, lb = letterbox(np.ascontiguousarray(bgr[y0:y1]), (band.width, band.height))
+    blob, lb = letterbox(np.ascontiguousarray(bgr[y0:y1]), (band.width, band.height), band.margin_px)
     c = decoder.candidates(run(blob), lb)
     cut_top = (c.boxes[:, 1] <= band.edge_px) if y0 > 0 else np.zeros(len(c.scores), bool)
     cut_bottom = (c.boxes[:, 3] >= (y1 - y0) - band.edge_px) if y1 < bgr.shape[0] else np.zeros(len(c.scores), bool)

@@ -57,6 +57,10 @@ class BandSettings:
     width: int = param(960, "band graph input width (the band is letterboxed into width x height; "
                        "multiple of 32)", min=64, max=4096)
     height: int = param(320, "band graph input height (multiple of 32)", min=64, max=4096)
+    margin_px: int = param(16, "letterbox padding kept on every side of the band's rows inside its graph "
+                           "(input px): rows filling the graph to its border, or the frame's width filling "
+                           "it, lowered the band's person scores throughout (README 'Detector settings')",
+                           min=0, source="ours (half a stride-32 cell)")
     merge_iou: float = param(0.5, "IoU above which a band detection and a full-frame one are the same "
                              "person (OpenCV NMS over both passes)", min=0.0, max=1.0, source="ours")
     edge_px: float = param(3.0, "band boxes within this many pixels of a band edge inside the frame are "
