@@ -47,6 +47,12 @@ GRIDS = {
                         "new_track_quantile": [0.1, 0.2, 0.3, 0.4, 0.5]}},
     # grid 4: reporting a confirmed track on its prediction through short misses
     "4": {"bytetrack": {"threshold_scale": ["absolute", "quantile"], "report_coasting_s": [0.0, 0.1, 0.2, 0.3]}},
+    # grid 5: the later trackers' levers (Hybrid-SORT's height-modulated IoU, OC-SORT's re-update
+    # after a miss) with the first-stage IoU gate and the lost-track buffer, beside grid 4's keys
+    # (so that every key that moved from its default is chosen inside the folds)
+    "5": {"bytetrack": {"threshold_scale": ["absolute", "quantile"], "report_coasting_s": [0.0, 0.1],
+                        "iou_kind": ["iou", "height_modulated"], "reupdate_after_miss": [False, True],
+                        "first_iou_threshold": [0.15, 0.2], "max_lost_s": [1.0, 2.0]}},
 }
 SECTION = {"bytetrack": "bytetrack", "depth_sort": "depth_sort"}
 

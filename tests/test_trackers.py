@@ -463,7 +463,9 @@ PERTURB = {
                   "first_iou_threshold": 0.6, "second_iou_threshold": 0.95, "unconfirmed_iou_threshold": 0.7,
                   "fuse_score": False, "max_lost_s": 0.4, "std_weight_position": 0.2,
                   "threshold_scale": "quantile", "high_quantile": 0.5, "new_track_quantile": 0.8,
-                  "quantile_min_count": 400, "report_coasting_s": 0.4,
+                  "quantile_min_count": 400, "report_coasting_s": 0.4, "iou_kind": "height_modulated",
+                  "nsa_measurement_noise": True, "reupdate_after_miss": True, "direction_weight": 1.0,
+                  "direction_delta_s": 0.6,
                   "std_weight_velocity": 0.1, "frame_period_s": 0.04},
     "appearance": {"max_age_s": 0.4, "frame_period_s": 1.0, "n_init": 1, "max_cosine_distance": 0.05, "gate_probability": 0.9999,
                    "max_iou_distance": 0.3, "gallery_budget": 1, "std_weight_position": 0.2,
@@ -474,7 +476,9 @@ PERTURB = {
 
 # Keys that act only in a mode: perturbed (and compared) with that mode on.
 MODE_OF = {"bytetrack": {k: {"threshold_scale": "quantile"}
-                         for k in ("high_quantile", "new_track_quantile", "quantile_min_count")},
+                         for k in ("high_quantile", "new_track_quantile", "quantile_min_count")}
+           | {"direction_weight": {"first_iou_threshold": 0.0},   # the rich scene's pairs are unambiguous
+              "direction_delta_s": {"first_iou_threshold": 0.0, "direction_weight": 1.0}},
            "appearance": {"birth_min_count": {"birth_quantile": 0.5}}}
 
 

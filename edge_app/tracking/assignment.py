@@ -28,6 +28,19 @@ def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
 
 
+def height_iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Overlap of the vertical extents over their union (Hybrid-SORT's height IoU) of every
+    box in ``a [N, 4]`` with every box in ``b [M, 4]`` -> ``[N, M]``. Two people at different
+    depths differ in height and foot row even where their boxes overlap."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros((len(a), len(b)))
+    inter = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0.0, None)
+    union = np.maximum(a[:, None, 3], b[None, :, 3]) - np.minimum(a[:, None, 1], b[None, :, 1])
+    return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
+
+
 @lru_cache(maxsize=None)
 def chi2_gate(dof: int, probability: float) -> float:
     """Squared-Mahalanobis gate: the ``probability`` quantile of chi-square with ``dof``."""

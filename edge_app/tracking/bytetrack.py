@@ -15,6 +15,11 @@ tracks missed that long, on their prediction). Ids are given when a track is con
 With ``threshold_scale: quantile`` the high and new-track thresholds are quantiles of the
 scores seen since reset (``score_scale.ScoreQuantiles``), not scores.
 
+Levers from later trackers, each a setting that is off by default (ByteTrack's behaviour):
+``iou_kind: height_modulated`` (Hybrid-SORT's HMIoU in every stage), ``nsa_measurement_noise``
+(StrongSORT's NSA Kalman: measurement noise x (1 - score)), ``reupdate_after_miss`` (OC-SORT's
+ORU) and ``direction_weight`` (OC-SORT's OCM, first stage); see :mod:`observation_centric`.
+
 Not implemented: the reference's ``remove_duplicate_stracks`` (a tracked and a lost track
 whose boxes overlap at IoU > 0.85 are merged, the younger one dropped). Here a lost track
 is matched in stage 1 together with the tracked ones, so the duplicate it guards against
@@ -28,7 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge_app.tracking.assignment import iou_matrix
+from edge_app.tracking import observation_centric as oc
+from edge_app.tracking.assignment import height_iou_matrix, iou_matrix
 from edge_app.tracking.boxes import xyah_to_xyxy, xyxy_to_xyah
 from edge_app.tracking.engine import FrameContext, Rule, Stage, TrackerEngine
 from edge_app.tracking.frame_clock import frames_in
@@ -37,6 +43,9 @@ from edge_app.tracking.settings import ByteTrackSettings
 from edge_app.tracking.track_store import TrackRecord, TrackState, make_track
 from edge_app.tracking.xyah_filter import XyahFilter
 from edge_app.types import Track
+
+
+NSA_MIN_SCALE = 1e-2   # NSA: a score of 1 keeps this much of R (the innovation stays invertible)
 
 
 @dataclass
@@ -87,23 +96,57 @@ class ByteTracker(TrackerEngine):
         tracked = np.array([r.state is TrackState.CONFIRMED for r in self._store.records], dtype=bool)
         high = ctx.scores >= ctx.high
         low = (ctx.scores >= s.low_threshold) & ~high
-
-        def iou_cost(fuse: bool):
-            def cost(t, d):
-                sim = iou_matrix(ctx.predicted[t], ctx.boxes[d])
-                if fuse:
-                    sim = sim * ctx.scores[d][None, :]
-                return 1.0 - sim, None
-            return cost
-
-        return [Stage(confirmed, high, iou_cost(s.fuse_score), Rule.COST_LIMITED, 1.0 - s.first_iou_threshold),
-                Stage(tracked, low, iou_cost(False), Rule.COST_LIMITED, 1.0 - s.second_iou_threshold),
-                Stage(~confirmed, high, iou_cost(s.fuse_score), Rule.COST_LIMITED,
+        first_max = 1.0 - s.first_iou_threshold
+        return [Stage(confirmed, high, self._cost(ctx, s.fuse_score, s.direction_weight, first_max),
+                      Rule.COST_LIMITED, first_max + s.direction_weight / 2),
+                Stage(tracked, low, self._cost(ctx, False), Rule.COST_LIMITED, 1.0 - s.second_iou_threshold),
+                Stage(~confirmed, high, self._cost(ctx, s.fuse_score), Rule.COST_LIMITED,
                       1.0 - s.unconfirmed_iou_threshold)]
+
+    def _overlap(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        sim = iou_matrix(a, b)
+        return sim * height_iou_matrix(a, b) if self.settings.iou_kind == "height_modulated" else sim
+
+    def _cost(self, ctx: ByteFrame, fuse: bool, direction_weight: float = 0.0, max_cost: float = np.inf):
+        """``1 - similarity`` (IoU or HMIoU, x score when ``fuse``); with OCM the direction
+        term is added to the similarity and the gate stays on the overlap alone."""
+        def cost(t, d):
+            sim = self._overlap(ctx.predicted[t], ctx.boxes[d])
+            if fuse:
+                sim = sim * ctx.scores[d][None, :]
+            if direction_weight <= 0:
+                return 1.0 - sim, None
+            delta = max(1, frames_in(self.settings.direction_delta_s, ctx.dt))
+            obs = [self._store.records[i].observations for i in t]
+            term = oc.direction_consistency(obs, ctx.boxes[d][:, :2] / 2 + ctx.boxes[d][:, 2:] / 2, delta)
+            return 1.0 - sim - direction_weight * term * ctx.scores[d][None, :], 1.0 - sim <= max_cost
+        return cost
+
+    def _keeps_observations(self) -> bool:
+        return self.settings.reupdate_after_miss or self.settings.direction_weight > 0
+
+    def _noise_scale(self, scores: np.ndarray):
+        if not self.settings.nsa_measurement_noise:
+            return None
+        return np.clip(1.0 - scores, NSA_MIN_SCALE, 1.0)
 
     def _correct(self, ctx: ByteFrame, t: np.ndarray, d: np.ndarray):
         st = self._store
-        st.mean[t], st.cov[t] = self.filter.update(st.mean[t], st.cov[t], xyxy_to_xyah(ctx.boxes[d]))
+        z = xyxy_to_xyah(ctx.boxes[d])
+        scale = self._noise_scale(ctx.scores[d])
+        refound = np.array([self.settings.reupdate_after_miss and st.records[i].time_since_update > 1
+                            and st.records[i].observations is not None for i in t], dtype=bool)
+        plain = ~refound
+        if plain.any():
+            st.mean[t[plain]], st.cov[t[plain]] = self.filter.update(
+                st.mean[t[plain]], st.cov[t[plain]], z[plain], None if scale is None else scale[plain])
+        for k in np.flatnonzero(refound):
+            rec = st.records[t[k]]
+            st.mean[t[k]], st.cov[t[k]] = oc.reupdate(self.filter, rec.observations, rec.time_since_update, z[k],
+                                                      None if scale is None else float(scale[k]))
+        if self._keeps_observations():
+            for k, i in enumerate(t):
+                st.records[i].observations.observe(ctx.frame_count, z[k], st.mean[i], st.cov[i])
 
     def _is_confirmed(self, ctx: ByteFrame, rec: TrackRecord) -> bool:
         return rec.confirmed or rec.time_since_update == 0   # confirmed by its first match
@@ -123,6 +166,10 @@ class ByteTracker(TrackerEngine):
 
     def _born(self, ctx: ByteFrame, rec: TrackRecord, det: int):
         rec.confirmed = ctx.frame_count == 1   # tracks of the first frame are confirmed at once
+        if self._keeps_observations():
+            z = xyxy_to_xyah(ctx.boxes[det:det + 1])
+            mean, cov = self.filter.initiate(z)
+            rec.observations = oc.first_observation(ctx.frame_count, z[0], mean[0], cov[0])
 
     def _boxes(self, mean: np.ndarray) -> np.ndarray:
         return xyah_to_xyxy(mean[:, :4])

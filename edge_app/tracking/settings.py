@@ -53,6 +53,24 @@ class ByteTrackSettings:
                                      source="ByteTrack code (tracked tracks only)")
     fuse_score: bool = param(True, "first association uses IoU x detection score",
                              source="ByteTrack code (MOT17 setting)")
+    iou_kind: str = param("iou", "box overlap in the associations: iou, or height_modulated (IoU x the overlap "
+                          "of the boxes' vertical extents over their union; people at other depths differ "
+                          "in height and foot row)", choices=["iou", "height_modulated"],
+                          source="ByteTrack code (IoU); Hybrid-SORT (Yang et al. 2024) for HMIoU")
+    nsa_measurement_noise: bool = param(False, "scale each detection's measurement noise by (1 - score): a "
+                                        "confident box corrects the filter more (NSA Kalman)",
+                                        source="ByteTrack code (off); StrongSORT (Du et al. 2023) for NSA")
+    reupdate_after_miss: bool = param(False, "a lost track matched again is re-filtered from its last "
+                                      "observation over a straight virtual path to the new box (ORU), so "
+                                      "the velocity drifted while lost is replaced",
+                                      source="ByteTrack code (off); OC-SORT (Cao et al. 2023) for ORU")
+    direction_weight: float = param(0.0, "weight of direction consistency (OCM) in the first association: "
+                                    "score x (pi/2 - angle between the track's observed direction and the "
+                                    "direction to the detection) / pi is added to the IoU; 0: off", min=0.0,
+                                    source="ByteTrack code (off); OC-SORT (Cao et al. 2023) inertia 0.2")
+    direction_delta_s: float = param(0.1, "OCM: a track's direction is taken from its observation about this "
+                                     "long before its last one (whole frames, at least 1)", min=0.0,
+                                     source="OC-SORT delta_t 3 frames at 30 fps")
     max_lost_s: float = param(1.0, "seconds a lost track is kept for re-association (whole frames: "
                               "round(max_lost_s / frame period); 5 frames at 5 Hz)", min=0.0,
                               source="ByteTrack track_buffer 30 frames at 30 fps, scaled by frame_rate / 30")

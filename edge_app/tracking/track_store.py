@@ -43,6 +43,7 @@ class TrackRecord:
     has_position: bool = False            # depth_sort: the state holds this person's (x, z)
     gallery: Optional[Gallery] = None     # appearance: the last descriptors
     embedding: Optional[np.ndarray] = None  # appearance: this frame's best-matching stored descriptor
+    observations: Optional[object] = None   # bytetrack ORU/OCM: observation_centric.Observations
 
     def mark_matched(self, det: Detections, row: int):
         self.hits += 1

@@ -51,14 +51,16 @@ class XyahFilter:
         Q = self._diag(self._std(mean[:, 3], self.wp, self.wv, ASPECT_PROCESS_STD, ASPECT_VELOCITY_STD))
         return self.kf.predict(mean, cov, Q)
 
-    def measurement_noise(self, mean):
+    def measurement_noise(self, mean, scale=None):
+        """``R [M, 4, 4]``; ``scale [M]`` multiplies each track's covariance (NSA: ``1 - score``)."""
         h = mean[:, 3]
         one = np.ones_like(h)
         std = np.stack([self.wp * h, self.wp * h, ASPECT_MEASUREMENT_STD * one, self.wp * h], axis=-1)
-        return self._diag(std)
+        R = self._diag(std)
+        return R if scale is None else R * np.asarray(scale, dtype=np.float64)[:, None, None]
 
-    def update(self, mean, cov, z):
-        return self.kf.update(mean, cov, z, self.measurement_noise(mean))
+    def update(self, mean, cov, z, scale=None):
+        return self.kf.update(mean, cov, z, self.measurement_noise(mean, scale))
 
     def mahalanobis_sq(self, mean, cov, z):
         """``[M, K]`` squared Mahalanobis distance of boxes ``z [K, 4]`` (xyah) to each track."""
