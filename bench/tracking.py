@@ -32,6 +32,9 @@ boxmot ids start at 0: we add 1.
 A second, accuracy-only pass runs the two TUD sequences at the robot's rate: each
 subsampled to 5 Hz (every 5th frame), once per phase (offsets 0-4), so 10 short sequences;
 frames carry t = k / 5 s and boxmot's ByteTrack/BoT-SORT are told ``frame_rate=5``.
+Beside the defaults, ours also run with each profile of ``PROFILES`` (``bytetrack-mot15``:
+the setting leave-one-sequence-out chose on these nine, so in-sample here; the goals quote the
+held-out figure of bench/results/tune_trackers-grid5.json beside it).
 Writes ``bench/results/tracking.json`` and ``bench/results/tracking.md``.
 """
 from __future__ import annotations
@@ -73,6 +76,11 @@ SORT_REF_FILE = ROOT / "bench" / ".ref" / "sort.py"        # fetched at bench ti
 # points and IDs within 3.
 SORT_PUBLISHED = {"TUD-Campus": (0.627, 15, 113, 6), "ETH-Sunnyday": (0.591, 319, 418, 22),
                   "KITTI-17": (0.602, 38, 225, 9), "Venice-2": (0.186, 1650, 4109, 57)}
+# Ours with a profile's tracking section (a row beside the defaults): the setting chosen by
+# leave-one-sequence-out on these nine (bench/tune_trackers.py --grid 5), so its figure here is
+# in-sample; the held-out figure is the grid's (read from its results, in the goals).
+PROFILES = {"bytetrack-mot15": ROOT / "config" / "profiles" / "bytetrack-mot15.yaml"}
+HELD_OUT = ROOT / "bench" / "results" / "tune_trackers-grid5.json"
 # Which boxmot tracker implements the same algorithm as ours (for the speed ratio).
 SAME_ALGORITHM = {"bytetrack": "boxmot-bytetrack"}
 FIGURES = ("MOTA", "IDF1", "HOTA", "IDs", "FP", "FN")
@@ -88,8 +96,8 @@ def seq_info(seq: str) -> tuple[float, tuple]:
 
 
 class OurTracker:
-    def __init__(self, name, frame_rate, settings: TrackingSettings | None = None):
-        self.name = name
+    def __init__(self, name, frame_rate, settings: TrackingSettings | None = None, label: str | None = None):
+        self.name = label or name
         self.frame_rate = frame_rate
         self.tracker = make_tracker(dataclasses.replace(settings or TrackingSettings(), tracker=name))
 
@@ -200,10 +208,24 @@ def load_sequences(names=SEQUENCES, step: int = 1) -> list[tuple]:
     return out
 
 
-def tracker_factories(frame_rate: float, with_reference: bool = True, settings: TrackingSettings | None = None):
+def profile_factories(frame_rate: float) -> dict:
+    """``{label: make_tracker}`` of ours configured by each of ``PROFILES``."""
+    from edge_app.config import load_config
+    made = {}
+    for label, path in PROFILES.items():
+        tr = load_config(str(path)).tracking
+        made[label] = lambda t=tr, lb=label: OurTracker(t.tracker, frame_rate, t, label=lb)
+    return made
+
+
+def tracker_factories(frame_rate: float, with_reference: bool = True, settings: TrackingSettings | None = None,
+                      profiles: bool = False):
     """``({name: make_tracker}, boxmot version or None)`` for trackers fed frames at ``frame_rate``;
-    ours configured from ``settings`` (default: the library defaults)."""
+    ours configured from ``settings`` (default: the library defaults), and with ``profiles``
+    also ours configured by each of ``PROFILES``."""
     made = {name: (lambda n=name: OurTracker(n, frame_rate, settings)) for name in OURS}
+    if profiles:
+        made |= profile_factories(frame_rate)
     ref = _sort_reference() if with_reference else None
     if ref is not None:
         made[SORT_REF] = lambda m=ref: SortReference(m)
@@ -219,7 +241,7 @@ def run_all(repeats: int, sequences, with_reference: bool = True):
     results, times = {}, {}
     n_dets = []
     for seq, det_table, gt, rate, shape in sequences:
-        factories, _ = tracker_factories(rate, with_reference)
+        factories, _ = tracker_factories(rate, with_reference, profiles=True)
         image = np.zeros(shape, np.uint8)
         for name in factories:
             results.setdefault(name, {})
@@ -283,18 +305,37 @@ def published_check(row: dict, seq: str) -> dict:
             "IDs_within_3": bool(abs(row["devkit_IDs"] - ids) <= 3)}
 
 
+def held_out_figure():
+    """The grid-5 leave-one-sequence-out result of bytetrack (None before that grid is run)."""
+    if not HELD_OUT.exists():
+        return None
+    bt = json.loads(HELD_OUT.read_text())["trackers"]["bytetrack"]
+    return {"source": str(HELD_OUT.relative_to(ROOT)), "HOTA": bt["loso_pooled_hota"],
+            "times_chosen": bt["times_chosen"]}
+
+
 def goals(table):
     ours = {k: v for k, v in table.items() if k in OURS}
     theirs = {k: v for k, v in table.items() if k.startswith("boxmot-")}
     out = {}
     best_ours = max(ours, key=lambda k: ours[k]["OVERALL"]["HOTA"])
     out["best_ours"] = {"tracker": best_ours, "HOTA": ours[best_ours]["OVERALL"]["HOTA"]}
+    for label in PROFILES:
+        if label in table:
+            out[f"{label}_in_sample"] = {"HOTA": table[label]["OVERALL"]["HOTA"]}
+    held = held_out_figure()
+    if held is not None:
+        out["bytetrack_held_out"] = held
     if theirs:
         best_theirs = max(theirs, key=lambda k: theirs[k]["OVERALL"]["HOTA"])
         out["best_boxmot"] = {"tracker": best_theirs, "HOTA": theirs[best_theirs]["OVERALL"]["HOTA"]}
         margin = out["best_ours"]["HOTA"] - out["best_boxmot"]["HOTA"]
         out["hota_margin_over_best_boxmot"] = margin
         out["beats_best_boxmot_by_0.01"] = bool(margin >= HOTA_MARGIN)
+        if held is not None:
+            m = held["HOTA"] - out["best_boxmot"]["HOTA"]
+            out["held_out_margin_over_best_boxmot"] = m
+            out["held_out_beats_best_boxmot_by_0.01"] = bool(m >= HOTA_MARGIN)
         out["speed_vs_same_algorithm"] = {}
         for mine, other in SAME_ALGORITHM.items():
             if mine in ours and other in theirs:
