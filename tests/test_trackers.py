@@ -651,7 +651,7 @@ def _red_and_blue(colour_weight):
     """A (red) and B (blue) stand side by side for 6 frames with CNN descriptors at cosine
     distance 0.15 from each other, are both missed for 2 frames, then one person comes back
     between them, red, with a descriptor nearer B's (distance ~0.01 against ~0.09 to A's).
-    Returns (id reported for the returning person, A's id, B's id, the trackers' last tracks)."""
+    Returns (id reported for the returning person, A's id, B's id, the tracker)."""
     rng = np.random.default_rng(5)
     e_a = unit(rng)[0]
     r = unit(rng)[0]
@@ -677,7 +677,7 @@ def _red_and_blue(colour_weight):
         out = tr.update(d, Frame(index=f, t=f * 0.2, bgr=img))
         if f == 5:
             ids = ids_of(out)
-    return ids_of(out)[0], ids[0], ids[1], out
+    return ids_of(out)[0], ids[0], ids[1], tr
 
 
 def test_appearance_colour_weight_tells_apart_people_the_cnn_confuses():
@@ -685,10 +685,12 @@ def test_appearance_colour_weight_tells_apart_people_the_cnn_confuses():
     descriptor is nearer the blue one's; with the CNN alone it takes the blue track."""
     back, a, b, _ = _red_and_blue(0.0)
     assert back == b
-    back, a, b, out = _red_and_blue(0.5)
+    back, a, b, tr = _red_and_blue(0.5)
     assert back == a
-    # Track.embedding stays the CNN descriptor (unit length, the CNN's size), not the joined vector
-    (t,) = out
+    # the gallery and Track.embedding stay CNN descriptors (unit length, the CNN's size), not the joined vectors
+    g = tr.gallery(a)
+    assert g.shape == (7, DIM) and np.allclose(np.linalg.norm(g, axis=1), 1, atol=1e-5)
+    (t,) = [t for t in tr.update(dets(9, [box(231, 240)], None, g[-1:]), Frame(index=9, t=1.8, bgr=_painted([])))]
     assert t.embedding.shape == (DIM,) and abs(np.linalg.norm(t.embedding) - 1) < 1e-5
 
 

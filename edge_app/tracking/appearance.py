@@ -77,10 +77,12 @@ class AppearanceTracker(TrackerEngine):
         return self.settings.colour_weight > 0
 
     def gallery(self, track_id: int) -> np.ndarray:
-        """The stored descriptors of a live track, oldest first ``[K, D]``."""
+        """The stored CNN descriptors of a live track, oldest first ``[K, D]``."""
         for r in self._store.records:
             if r.id == track_id:
-                return r.gallery.stored() if r.gallery is not None else np.zeros((0, 0), np.float32)
+                if r.gallery is None:
+                    return np.zeros((0, 0), np.float32)
+                return np.stack([self._cnn_part(v) for v in r.gallery.stored()])
         raise KeyError(f"no live track with id {track_id}")
 
     def reset(self):
