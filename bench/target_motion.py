@@ -68,18 +68,23 @@ def perceived_det(seq: str, cfg) -> list:
     return out
 
 
-def track_all(perceived: list, cfg, fps: float) -> list:
-    """``[(frame, t, tracks, boxes, descriptors)]``: the tracker over the loop frames."""
+def track_all(perceived: list, cfg, fps: float, video=None) -> list:
+    """``[(frame, t, tracks, boxes, descriptors, image shape)]``: the tracker over the loop
+    frames (given the video's frames when it reads the image, as the live loop)."""
+    from edge_app.runtime.target_replay import _VideoImages
     from edge_app.tracking import make_tracker
     from edge_app.types import Detections, Frame
 
     tracker = make_tracker(cfg.tracking)
+    images = _VideoImages(video) if video is not None and getattr(tracker, "reads_image", False) else None
     out = []
     for p in perceived:
         det = Detections(np.asarray(p["boxes"], np.float32), np.asarray(p["scores"], np.float32), None, None,
                          p["embeddings"], p["frame"])
-        frame = Frame(index=p["frame"], t=p["frame"] / fps, bgr=None)
+        frame = Frame(index=p["frame"], t=p["frame"] / fps, bgr=None if images is None else images.get(p["frame"]))
         out.append((p["frame"], frame.t, tracker.update(det, frame), det.boxes, p["embeddings"], p["shape"]))
+    if images is not None:
+        images.close()
     return out
 
 
@@ -121,7 +126,7 @@ def run_sequence(seq: str, cfg, min_frames: int) -> dict:
     if not video:   # no descriptors: no appearance guard
         cfg = replace(cfg, reid=replace(cfg.reid, target=replace(cfg.reid.target, calibration=False)))
     perceived = perceived_video(seq, cfg) if video else perceived_det(seq, cfg)
-    tracked = track_all(perceived, cfg, info.fps)
+    tracked = track_all(perceived, cfg, info.fps, VIDEO_SEQS.get(seq))
     gt = read_visible_gt(DATA / seq)
     loop = {p["frame"] + 1 for p in perceived}
     gt_loop = {f: v for f, v in gt.items() if f in loop}

@@ -698,6 +698,21 @@ def test_no_link_when_someone_else_could_be_the_new_track():
     assert out.state == LOST and out.links == 0
 
 
+
+def test_a_track_the_tracker_refused_for_the_target_does_not_block_a_later_one():
+    """A person born beside the target's last place 0.4 s after the loss, while the tracker
+    still had the target's track (and did not take the person for it), stays in view; the
+    target comes back at 4.4 s as a new track: that one is linked."""
+    sm = TargetStateMachine(levers(calibration=False, link_s=5.0, handover_frames=1), track_lifetime_s=3.0)
+    known = _lose_then_turn(sm)
+    other = box_track(9, 260.0, 0)                                   # 0.6 m from the last sighting
+    for t in (1.4, 2.4, 4.2):
+        sm.step([other, known], IMG, False, t=t)
+    assert sm.state == LOST and sm.rejected["link_refused"] == 1
+    back = box_track(10, 20.0, 1)
+    sm.step([other, back, known], IMG, False, t=4.4)
+    assert sm.state == REIDENTIFIED and sm.target_id == 10 and sm.links == 1
+
 def test_the_gate_is_kept_in_the_map_frame_while_the_robot_drives():
     """The target stands 3 m ahead; while it is hidden the robot drives 2 m towards it. In
     the camera frame the target is then 2 m nearer: the gate (0.5 m + 1 m/s * 1.8 s, at most

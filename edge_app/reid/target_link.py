@@ -7,6 +7,9 @@ where leaves no one else:
 - it was born (first seen) after the target's last sighting, within reach of it:
   ``gate_margin_m + max_speed_mps * gap`` (a walker can be anywhere within that, whatever
   way it turned while hidden);
+- it was born after the tracker dropped the target's own track (its max age): a track born
+  while that track lived is one the tracker, which had the target's motion and appearance,
+  did not take for the target, so it is neither a candidate nor counted against one;
 - it is the only such birth since the loss (a second one: either could be the target);
 - no other person's track ended (unseen since) within the same window with the birth
   within that person's reach: a hidden known person could be the one who reappeared;
@@ -81,13 +84,14 @@ class TrackLinker:
         module doc leave, ``why`` None; else None and why not (None: nobody within reach yet)."""
         t0 = lost[0]
         births = self.births_in_reach(lost, own, excluded, window_s)
-        if not births:
-            return None, None
-        if len(births) > 1:
+        # born while the target's own track lived: the tracker, which had the target's motion and
+        # appearance, did not take it for the target; such a track is neither candidate nor blocker
+        eligible = [(i, s) for i, s in births if s[0] - t0 >= lifetime_s]
+        if not eligible:
+            return None, ("link_refused" if births else None)
+        if len(eligible) > 1:
             return None, "link_ambiguous"
-        tid, b = births[0]
-        if b[0] - t0 < lifetime_s:
-            return None, "link_refused"   # born while the target's own track lived: the tracker did not take it for the target
+        tid, b = eligible[0]
         for i, (s, edge) in self.last.items():
             if i in own or i == tid or edge or not b[0] - window_s < s[0] < b[0]:
                 continue
