@@ -535,13 +535,13 @@ def test_a_handover_through_a_gap_of_several_seconds_with_a_known_person_clearly
 def test_no_handover_far_off_the_prediction_nor_after_the_target_walked_out_of_the_image():
     kw = dict(calibration=False, handover_s=5.0, handover_frames=1, handover_max_gate_m=2.5)
     sm = TargetStateMachine(levers(**kw))
-    _walk_then_lose(sm)
+    known = _walk_then_lose(sm)                               # the known person stays in view
     off = box_track(9, 540.0, 0)
     off.box = off.box + np.array([0.0, 300.0, 0.0, 300.0])    # 3 m off the prediction at 4.4 s (gate 4.4 m ungated)
-    sm.step([], IMG, False, t=1.4)
-    sm.step([off], IMG, False, t=4.4, boxes=np.stack([off.box]))
+    sm.step([known], IMG, False, t=1.4)
+    sm.step([off, known], IMG, False, t=4.4, boxes=np.stack([off.box]))
     assert sm.state == LOST
-    sm.step([box_track(10, 540.0, 0)], IMG, False, t=4.4)
+    sm.step([box_track(10, 540.0, 0), known], IMG, False, t=4.4)
     assert sm.state == REIDENTIFIED and sm.target_id == 10
     out = TargetStateMachine(levers(**kw))                     # last seen at the image's right border
     a = box_track(1, IMG[1] - 60.0, 0)
@@ -585,9 +585,9 @@ def test_no_handover_while_the_trackers_own_track_of_the_target_may_still_live()
     kw = dict(calibration=False, handover_s=5.0, handover_frames=1)
     for lifetime, expect in ((3.0, LOST), (0.0, REIDENTIFIED)):
         sm = TargetStateMachine(levers(**kw), track_lifetime_s=lifetime)
-        _walk_then_lose(sm)
+        known = _walk_then_lose(sm)
         new = box_track(9, 100.0 + 100.0 * 2.0, 0)              # on the prediction, 1 s after the loss
-        sm.step([new], IMG, False, t=2.0, boxes=np.stack([new.box]))
+        sm.step([new, known], IMG, False, t=2.0, boxes=np.stack([new.box]))
         assert sm.state == expect
     assert sm.handovers == 1
 
@@ -595,20 +595,20 @@ def test_no_handover_while_the_trackers_own_track_of_the_target_may_still_live()
 def test_no_handover_to_a_new_track_walking_another_way_or_one_that_shared_the_gate():
     kw = dict(calibration=False, handover_s=5.0, handover_frames=1, handover_heading_error_mps=1.0)
     sm = TargetStateMachine(levers(**kw))
-    _walk_then_lose(sm)                                          # the target walked right at 1 m/s
+    known = _walk_then_lose(sm)                                  # the target walked right at 1 m/s
     back = box_track(9, 300.0, 0)
     back.velocity_px = np.array([-20.0, 0.0])                    # 1 m/s left (20 px per 0.2 s frame)
-    sm.step([], IMG, False, t=1.8)
-    sm.step([back], IMG, False, t=2.0, boxes=np.stack([back.box]))
+    sm.step([known], IMG, False, t=1.8)
+    sm.step([back, known], IMG, False, t=2.0, boxes=np.stack([back.box]))
     assert sm.state == LOST and sm.rejected.get("handover_heading") == 1
     back.velocity_px = np.array([20.0, 0.0])
-    sm.step([back], IMG, False, t=2.2, boxes=np.stack([back.box]))
+    sm.step([back, known], IMG, False, t=2.2, boxes=np.stack([back.box]))
     assert sm.state == REIDENTIFIED
     sm2 = TargetStateMachine(levers(**kw))
-    _walk_then_lose(sm2)
-    a, b = box_track(9, 290.0, 0), box_track(10, 310.0, 1)      # two new tracks on the path
-    sm2.step([a, b], IMG, False, t=2.0, boxes=np.stack([a.box, b.box]))
-    sm2.step([a], IMG, False, t=2.2, boxes=np.stack([a.box]))   # one walks off: still not sure
+    known = _walk_then_lose(sm2)
+    a, b = box_track(9, 290.0, 0), box_track(10, 310.0, 2)      # two new tracks on the path
+    sm2.step([a, b, known], IMG, False, t=2.0, boxes=np.stack([a.box, b.box]))
+    sm2.step([a, known], IMG, False, t=2.2, boxes=np.stack([a.box]))   # one walks off: still not sure
     assert sm2.state == LOST and sm2.rejected["handover_ambiguous"] == 2
 
 
@@ -743,3 +743,18 @@ def test_the_gate_is_kept_in_the_map_frame_while_the_robot_drives():
         s = reid.update(Frame(14, 2.8, img), [new], None, robot_pose=pose(2.0), boxes=np.stack([new.box]))
         assert s.state == expect and reid.machine.handovers == (expect == REIDENTIFIED)
         reid.close(0.0)
+
+
+
+def test_no_gate_handover_when_a_known_person_hidden_near_the_birth_could_be_the_new_track():
+    """The person who walked beside the target (1.5 m lower) is hidden too: a new track on
+    the target's prediction 1 s later may be either (1.8 m from the known person's last
+    place, within its reach 0.5 m + 2 m/s * 1 s); with the known person in view it is the target."""
+    kw = dict(calibration=False, handover_s=5.0, handover_frames=1)
+    for known_in_view, expect in ((False, LOST), (True, REIDENTIFIED)):
+        sm = TargetStateMachine(levers(**kw))
+        known = _walk_then_lose(sm)
+        new = box_track(9, 300.0, 0)
+        sm.step([new, known] if known_in_view else [new], IMG, False, t=2.0, boxes=np.stack([new.box]))
+        assert sm.state == expect
+    assert TargetStateMachine(levers(**kw)).rejected == {} and sm.handovers == 1

@@ -249,7 +249,8 @@ class TargetStateMachine:
         person known not to be the target) stands at least ``handover_clearance_m`` farther
         from the prediction, unless the new track's appearance is nearer the target's
         gallery than anyone else's by ``handover_close_margin``, no detection that no track
-        reports is there (a newcomer), its own velocity is within ``handover_heading_error_mps``
+        reports is there (a newcomer), no one else hidden since before its birth could be it
+        (:meth:`TrackLinker.competitor`), its own velocity is within ``handover_heading_error_mps``
         of the target's, and, with calibration on, its appearance is not
         nearer anyone else seen by more than ``-handover_margin``."""
         ts = self.settings.target
@@ -266,6 +267,10 @@ class TargetStateMachine:
         if tid is None:
             if crowded is not None:               # the checks failed (not just an empty gate)
                 self._handover_streak = {}
+            return False
+        if self.linker.competitor(tid, self._own, self.track_lifetime_s + max(ts.link_s, ts.handover_s)):
+            self._reject("handover_competitor")   # someone else hidden near its birth could be the new track
+            self._handover_streak = {}
             return False
         m = self.evidence.appearance_margin(vis[tid], descriptors) if ts.calibration else None
         heading = self.evidence.heading_error(vis[tid], self._frame_dt)

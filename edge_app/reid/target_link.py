@@ -92,9 +92,18 @@ class TrackLinker:
         if len(eligible) > 1:
             return None, "link_ambiguous"
         tid, b = eligible[0]
+        return (None, "link_competitor") if self.competitor(tid, own, window_s) else (tid, None)
+
+    def competitor(self, tid: int, own: set, window_s: float) -> bool:
+        """Whether someone else (not the target: ``own``) was last seen, hidden since, within
+        ``window_s`` before track ``tid``'s birth and within reach of it: that person could be
+        the one who came back."""
+        b = self.first.get(tid, (None,))[0]
+        if b is None:
+            return False
         for i, (s, edge) in self.last.items():
             if i in own or i == tid or edge or not b[0] - window_s < s[0] < b[0]:
                 continue
             if _dist(b, s) <= self._reach(b[0] - s[0]):
-                return None, "link_competitor"    # someone else hidden there could be the one who came back
-        return tid, None
+                return True
+        return False
