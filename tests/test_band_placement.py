@@ -208,3 +208,18 @@ def test_letterbox_keeps_its_margin_on_every_side():
     tall = np.full((300, W, 3), 200, np.uint8)              # rows that would fill the height
     _, lt = letterbox(tall, (960, 352), 16)
     assert lt.scale == pytest.approx(320 / 300) and lt.pad_y >= 16
+
+
+def test_the_same_frames_place_the_same_band_twice():
+    """Deterministic: two cameras fed the same frames place the same rows on the same frames."""
+    scale = 640 / W
+    rng = np.random.default_rng(3)
+    frames = [seen_by_full_pass(people(3.0, 40.0, rng.uniform(3.5, 40, 8)), scale, 80) for _ in range(120)]
+    runs = []
+    for _ in range(2):
+        auto, seen = AutoBand(band(auto_warmup_frames=10, auto_update_every=7, auto_hysteresis=0.0)), []
+        for b in frames:
+            auto.observe(b, np.full(len(b), 0.9), W, H, scale)
+            seen.append(auto.current)
+        runs.append((seen, auto.placements, auto.why))
+    assert runs[0] == runs[1] and runs[0][0][-1] is not None

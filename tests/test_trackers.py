@@ -702,3 +702,19 @@ def test_appearance_colour_without_an_image_is_no_colour_match():
     assert tr.reads_image and not make_tracker(settings_for("appearance")).reads_image
     out = [tr.update(dets(f, [box(100 + 5 * f, 200)], None, look)) for f in range(6)]
     assert {t.id for o in out for t in o} == {1} and len(out[-1]) == 1
+
+
+def test_appearance_colour_on_a_frame_with_nobody_detected():
+    """A frame with no detection (its descriptors an empty [0, D] array, its image given) with
+    colour_weight on: the track coasts through it and is continued after (it raised a reshape
+    error on the empty colour array, e.g. on the demo's first frames)."""
+    look = unit(np.random.default_rng(4))
+    tr = make_tracker(settings_for("appearance", colour_weight=0.15))
+    ids = set()
+    for f in range(8):
+        b = [] if f == 4 else [box(100 + 5 * f, 200)]
+        img = _painted([(bb, (0, 0, 220)) for bb in b])
+        out = tr.update(dets(f, np.reshape(b, (-1, 4)), None, look if b else np.zeros((0, DIM))),
+                        Frame(index=f, t=f * 0.2, bgr=img))
+        ids |= {t.id for t in out}
+    assert ids == {1} and len(out) == 1

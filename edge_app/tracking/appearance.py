@@ -112,7 +112,7 @@ class AppearanceTracker(TrackerEngine):
         if self._bgr is None:
             col = np.zeros((len(emb), self._colour_dim), np.float32)
         else:
-            col = colour_descriptors(self._bgr, boxes, COLOUR_SPACE).reshape(len(emb), -1)
+            col = colour_descriptors(self._bgr, boxes, COLOUR_SPACE).reshape(len(emb), self._colour_dim)
             col = np.nan_to_num(col, nan=0.0)
         return np.concatenate([np.sqrt(1.0 - w) * emb, np.sqrt(w / 3.0) * col], axis=1).astype(np.float32)
 
