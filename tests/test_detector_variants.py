@@ -104,6 +104,35 @@ def test_band_and_full_frame_duplicates_are_merged(variant_cfg, frame_and_gt):
     np.testing.assert_allclose(np.sort(d.scores), np.sort(merged.scores), atol=1e-6)
 
 
+def test_band_inside_its_margin_finds_the_far_people_a_flush_band_misses(variant_cfg, vtest, shared_data):
+    """The band's rows letterboxed with the frame's width filling the 960-wide graph (1.25x, no
+    side padding) miss far people that the same rows inside a 16 px margin (1.21x) find: every
+    60th vtest frame, INT8, the gt people lying wholly inside the rows (66 of them)."""
+    flush = _detector(variant_cfg, band=dataclasses.replace(variant_cfg.detector.band, margin_px=0))
+    inside = _detector(variant_cfg, band=dataclasses.replace(variant_cfg.detector.band, margin_px=16))
+    gt = read_gt(str(shared_data / "mot15" / "PETS09-S2L1" / "gt" / "gt.txt"))
+    cap = cv2.VideoCapture(str(vtest))
+    found, total, k = {0: 0, 16: 0}, 0, 0
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        if k % 60 == 0:
+            y0, y1 = band_rows(img.shape[0], inside.settings.band)
+            tlwh = gt.tlwh[gt.rows_of(k + 1)]
+            g = np.column_stack([tlwh[:, :2], tlwh[:, :2] + tlwh[:, 2:]]).astype(np.float32)
+            g = g[(g[:, 1] >= y0) & (g[:, 3] <= y1)]
+            total += len(g)
+            for det in (flush, inside):
+                c = band_candidates(det.decoder, det.infer_band, img, det.settings.band)
+                found[det.settings.band.margin_px] += len(_matched_gt(g, c.boxes[c.scores >= 0.25]))
+        k += 1
+    cap.release()
+    assert total >= 60
+    assert found[16] >= 0.9 * total, (found, total)
+    assert found[16] >= found[0] + 5, (found, total)
+
+
 def test_auto_band_runs_the_full_pass_alone_until_placed_then_both_passes(variant_cfg, vtest):
     """placement auto: no band pass during the warm-up, then the band at the rows placed from
     the full pass's own people (no gt); what detect() returns is exactly that merge."""

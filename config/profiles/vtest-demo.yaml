@@ -1,24 +1,23 @@
 # `make demo` on vtest.avi (= PETS09-S2L1): a raised, fixed camera with people 50-100 px tall,
 # which YOLO11n-pose at 640 mostly misses. The detector runs at 640 over the whole frame plus a
-# second pass over the band where the far people stand (rows 15-60 % of the frame, at 1.25x:
-# 960x352), both INT8 on CPU, merged by NMS. On PETS09-S2L1 (bench/results/detector_recall.md):
-# recall 0.83 at precision 0.98 (score >= 0.25) for 1.1x the detect cost of plain 640 FP32,
-# where 960 FP32 gives 0.69 for 2.1x. The band was placed from this camera's geometry (where
-# its far people are), i.e. fitted to this view: set top/bottom for your own raised camera, or
-# detector.band.placement: auto to place it from the full pass's own people (no rows given;
-# on PETS09-S2L1 recall 0.58 at precision 0.95 against this fitted band's 0.82:
-# bench/results/band_placement/detector_recall.md).
+# second pass over the band where the far people stand, at ~1.2x (a 960x352 graph, the rows
+# inside a 16 px margin), both INT8 on CPU, merged by NMS. The band is placed by itself
+# (placement: auto) from the full pass's own people: a ground-plane fit of box height against
+# foot row, no rows given and nothing fitted on PETS09; off where the full pass finds everyone
+# large (TUD-Campus). Figures: bench/results/band_placement/detector_recall.md (PETS09-S2L1
+# recall / precision at score 0.25 0.88 / 0.94 at 0.95x the detect cost of 640 FP32; the rows
+# fitted on PETS09 (15-60 %) gave 0.82 / 0.96 as first run, 0.90 / 0.95 inside the margin).
 # On a GPU the same two passes run FP16 (TensorRT/CUDA); cpu_precision only concerns the CPU.
 detector:
   imgsz: 640
   cpu_precision: int8
   band:
     enabled: true
-    top: 0.15
+    placement: auto       # placed from the full pass's own people (no rows given, nothing fitted on PETS09)
+    top: 0.15             # auto ignores top/bottom; the export crops these rows of vtest.avi to calibrate the band's INT8
     bottom: 0.6
     width: 960
     height: 352
-    margin_px: 0          # as first measured (the frame's width fills the graph): issue 15's figures rest on it
 export:
   models_dir: models/vtest-demo
 tracking:
