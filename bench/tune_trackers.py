@@ -53,6 +53,12 @@ GRIDS = {
     "5": {"bytetrack": {"threshold_scale": ["absolute", "quantile"], "report_coasting_s": [0.0, 0.1],
                         "iou_kind": ["iou", "height_modulated"], "reupdate_after_miss": [False, True],
                         "first_iou_threshold": [0.15, 0.2], "max_lost_s": [1.0, 2.0]}},
+    # grid 6: grid 5 widened to the values looked at on all nine before grid 5 was set
+    # (first-stage IoU 0.1-0.3, lost-track buffer up to 3 s), so that choosing those values
+    # happens inside the folds too
+    "6": {"bytetrack": {"threshold_scale": ["absolute", "quantile"], "report_coasting_s": [0.0, 0.1],
+                        "iou_kind": ["iou", "height_modulated"], "reupdate_after_miss": [False, True],
+                        "first_iou_threshold": [0.1, 0.15, 0.2, 0.3], "max_lost_s": [1.0, 2.0, 3.0]}},
 }
 SECTION = {"bytetrack": "bytetrack", "depth_sort": "depth_sort"}
 
