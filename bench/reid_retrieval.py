@@ -314,6 +314,7 @@ def ocbp_verification(f: dict, reid_settings, min_gap: int, ks) -> dict:
 
 
 FIRST_FLOORS = (0.0, 0.1, 0.2, 0.3, 0.4)
+DEPARTURE_FLOORS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.7)   # 0.7: the decision's calib_margin
 FIRST_DESCRIPTORS = ("cnn centred", "map 4 stripes centred", "block16_160_s32 4 stripes centred",
                      "colour hsv centred", "map 4 stripes centred + colour hsv centred")
 
@@ -349,6 +350,71 @@ def first_acceptance(sim: np.ndarray, pid: np.ndarray, frame: np.ndarray, min_ga
                 best_other = max(best_other, m)
         key = "none" if got is None else "correct" if got == p else "wrong"
         out[key].append(int(p) if got in (None, p) else f"{int(p)}->{got}")
+    return out
+
+
+def detector_boxes(npz: Path) -> dict:
+    """The target protocol's perception cache of PETS09-S2L1 (the profile's detector at the
+    loop's 5 Hz frames, descriptors, maps): each detection labelled with the gt person its box
+    matches (Hungarian, IoU >= 0.5; unmatched ones dropped), and each loop frame's time."""
+    from scipy.optimize import linear_sum_assignment
+
+    z = np.load(npz)
+    gt = read_gt(str(DATA / "mot15" / "PETS09-S2L1" / "gt" / "gt.txt"))
+    ends = np.cumsum(z["counts"])
+    pid = np.full(len(z["boxes"]), -1)
+    loop = np.repeat(np.arange(len(z["counts"])), z["counts"])
+    for f, s, e in zip(z["frame"], ends - z["counts"], ends):
+        rows = np.flatnonzero(gt.frames == f + 1)           # video frame k = gt frame k + 1
+        if not len(rows) or e == s:
+            continue
+        g = np.concatenate([gt.tlwh[rows, :2], gt.tlwh[rows, :2] + gt.tlwh[rows, 2:]], axis=1)
+        b = z["boxes"][s:e].astype(np.float64)
+        lo, hi = np.maximum(b[:, None, :2], g[None, :, :2]), np.minimum(b[:, None, 2:], g[None, :, 2:])
+        inter = np.prod(np.clip(hi - lo, 0, None), axis=2)
+        iou = inter / (np.prod(b[:, 2:] - b[:, :2], 1)[:, None] + np.prod(g[:, 2:] - g[:, :2], 1)[None] - inter)
+        r, c = linear_sum_assignment(-iou)
+        ok = iou[r, c] >= 0.5
+        pid[s + r[ok]] = gt.ids[rows[c[ok]]]
+    keep = pid >= 0
+    t = np.concatenate([[0.0], np.cumsum(np.diff(z["frame"]) / 7.0)])   # PETS09 is 7 fps
+    return {"pid": pid[keep], "loop": loop[keep], "t": t, "cnn": z["embeddings"][keep], "map": z["maps"][keep]}
+
+
+def departures(sim: np.ndarray, d: dict, min_s: float, k: int, floor: float) -> dict:
+    """First acceptance (as :func:`first_acceptance`) after every departure of a person on
+    the detector's boxes: a gap of >= ``min_s`` between its detections (it comes back) and its
+    last detection when >= ``min_s`` before the end (it never does: any acceptance is wrong).
+    Gallery: all its detections before; negatives: everyone else detected so far."""
+    pid, loop, t = d["pid"], d["loop"], d["t"]
+    out = {"returns": 0, "exits": 0, "correct": [], "wrong": []}
+    for p in np.unique(pid):
+        idx = np.flatnonzero(pid == p)
+        seen = np.unique(loop[idx])
+        gaps = [(a, True) for a, b in zip(seen[:-1], seen[1:]) if t[b] - t[a] >= min_s]
+        if t[-1] - t[seen[-1]] >= min_s:
+            gaps.append((seen[-1], False))
+        for a, back in gaps:
+            out["returns" if back else "exits"] += 1
+            gal = idx[loop[idx] <= a]
+            q = np.flatnonzero(loop > a)
+            q = q[np.argsort(loop[q], kind="stable")]
+            windows, best, got = {}, -np.inf, None
+            for i in q:
+                oth = (pid != p) & (pid != pid[i]) & (loop < loop[i])
+                windows.setdefault(pid[i], []).append(sim[i, gal].max() - (sim[i, oth].max() if oth.any() else -1.0))
+                if len(windows[pid[i]]) < k:
+                    continue
+                m = float(np.mean(windows[pid[i]][-k:]))
+                if m > floor and m > best:
+                    got = int(pid[i])
+                    break
+                if pid[i] != p:
+                    best = max(best, m)
+            if got == p:
+                out["correct"].append(int(p))
+            elif got is not None:
+                out["wrong"].append(f"{int(p)}->{got}")
     return out
 
 
@@ -439,7 +505,15 @@ def run(args) -> dict:
     vs = variants(f)
     first = {name: {str(fl): first_acceptance(sim_matrix(vs[name]), f["pid"], f["frame"], args.min_gap, 5, fl)
                     for fl in FIRST_FLOORS} for name in FIRST_DESCRIPTORS}
-    return {"results": results, "first": first, "people": {s: int(len(np.unique(f["pid"]))) for s, f in per_seq.items()},
+    det = {}
+    caches = sorted((ROOT / ".cache" / "target-eval").glob("vtest-*.npz"), key=lambda p: p.stat().st_mtime)
+    if caches:
+        d = detector_boxes(caches[-1])
+        det["_cache"] = caches[-1].name
+        for name, x in (("cnn centred", prep(d["cnn"], True)), ("map 4 stripes centred", prep(stripes(d["map"], 4), True))):
+            sim = sim_matrix([(x, 1.0)])
+            det[name] = {f"K{k} floor {fl}": departures(sim, d, 5.0, k, fl) for k in (3, 5) for fl in DEPARTURE_FLOORS}
+    return {"results": results, "first": first, "departures": det, "people": {s: int(len(np.unique(f["pid"]))) for s, f in per_seq.items()},
             "crops": {s: int(len(f["pid"])) for s, f in per_seq.items()}}
 
 
@@ -510,6 +584,24 @@ def report(res: dict, args) -> tuple:
                  + (f" ({', '.join(v['wrong'])})" if v["wrong"] else "") for v in per.values()]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     js["first_acceptance"] = res["first"]
+    if res["departures"]:
+        any_row = next(iter(res["departures"]["cnn centred"].values()))
+        lines += ["", "## The same rule on the detector's boxes, PETS09-S2L1 (target protocol's perception cache)", "",
+                  f"Detections at the loop's 5 Hz frames (`.cache/target-eval/{res['departures']['_cache']}`: the "
+                  "vtest-demo detector as the cache was made, 640 + fixed band INT8), each "
+                  "labelled with the gt person its box matches (IoU >= 0.5). After every departure of a person "
+                  f"for >= 5 s: {any_row['returns']} returns (gaps) and {any_row['exits']} exits (never back: "
+                  "any acceptance is wrong); gallery = all its detections before, negatives = everyone else "
+                  "detected so far, K-detection windows per person. Correct (returns re-acquired) / wrong "
+                  "(someone else taken).", "",
+                  "| descriptor | K, floor | correct | wrong |", "|---|---|---|---|"]
+        for name, per in res["departures"].items():
+            if name == "_cache":
+                continue
+            for key, v in per.items():
+                lines.append(f"| {name} | {key} | {len(v['correct'])} ({', '.join(map(str, v['correct']))}) | "
+                             f"{len(v['wrong'])} ({', '.join(v['wrong'])}) |")
+        js["departures"] = res["departures"]
     return "\n".join(lines) + "\n", js
 
 
