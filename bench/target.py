@@ -104,7 +104,10 @@ def merge(figs: list) -> dict:
     return {**head, **summarise(per_id), "per_identity": per_id}
 
 
-def timeline_png(seq: str, p: dict, path: Path) -> None:
+def timeline_png(seq: str, p: dict, path: Path, evidence: list | None = None, fps: float | None = None) -> None:
+    """The timeline of one identity; ``evidence`` (the scored candidates: t, gt person, score,
+    margin, plausible) fills the score panel: the model's score of every candidate while the
+    target is lost, the person's own tracks in green, everyone else in grey."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -124,7 +127,14 @@ def timeline_png(seq: str, p: dict, path: Path) -> None:
         ax[1].fill_between(f, 0, m.astype(float), step="mid", color=c, label=st)
     ax[1].set_yticks([]); ax[1].legend(loc="upper right", fontsize=7, ncol=4)
     sc = np.array([np.nan if r[4] is None else r[4] for r in rows], float)
-    ax[2].plot(f, sc, ".", ms=3, color="k"); ax[2].set_ylim(-0.05, 1.05); ax[2].set_ylabel("score", fontsize=8)
+    if evidence and fps:
+        ev = np.array([(e[0] * fps + 1, e[1], e[2]) for e in evidence], float)
+        own = ev[:, 1] == p["id"]
+        ax[2].plot(ev[~own, 0], ev[~own, 2], ".", ms=2, color="0.6", label="others scored")
+        ax[2].plot(ev[own, 0], ev[own, 2], ".", ms=3, color="tab:green", label=f"gt {p['id']} scored")
+    ax[2].plot(f, sc, ".", ms=3, color="k", label="target's score")
+    ax[2].set_ylim(-0.05, 1.05); ax[2].set_ylabel("score", fontsize=8)
+    ax[2].legend(loc="upper right", fontsize=7, ncol=3)
     who = np.array([np.nan if r[5] is None else r[5] for r in rows], float)
     hit = np.array([r[6] for r in rows], bool)
     ax[3].plot(f[hit], who[hit], "|", color="tab:green", ms=6, label=f"gt {p['id']} (hit)")
@@ -190,8 +200,9 @@ def write_md(out: Path, results: dict) -> None:
                                    + "\n" + ("\n" + notes.read_text() if notes.is_file() else ""))
 
 
-def report(out: Path) -> int:
-    """target.json / target.md from every configuration whose identities are all in the cache."""
+def report(out: Path, timelines: bool = False) -> int:
+    """target.json / target.md from every configuration whose identities are all in the cache
+    (and, with ``timelines``, the timelines of ``chosen`` redrawn from it)."""
     cache = ROOT / ".cache" / "target-eval"
     results: dict = {}
     for name, _, _ in CONFIGS:
@@ -200,6 +211,10 @@ def report(out: Path) -> int:
             if all(f.is_file() for f in files):
                 fig = merge([tuple(json.loads(f.read_text())) for f in files])
                 for q in fig["per_identity"]:
+                    if name == "chosen" and timelines:   # redrawn from the cached runs
+                        ev = cache / f"evidence-{name}-{seq}-{q['id']}.json"
+                        timeline_png(seq, q, out / "target-timelines" / f"{seq}-id{q['id']:02d}.png",
+                                     json.loads(ev.read_text()) if ev.is_file() else None, fig.get("fps"))
                     q.pop("timeline", None)
                 results.setdefault(name, {})[seq] = fig
     (out / "target.json").write_text(json.dumps(results, indent=1) + "\n")
@@ -216,9 +231,10 @@ def main() -> int:
     ap.add_argument("--seqs", nargs="+", default=list(SEQS), choices=list(SEQS))
     ap.add_argument("--report", action="store_true",
                     help="only write target.json / target.md from the per-identity results in .cache/target-eval/")
+    ap.add_argument("--timelines", action="store_true", help="with --report: redraw chosen's timelines from the cache")
     a = ap.parse_args()
     if a.report:
-        return report(Path(a.out))
+        return report(Path(a.out), a.timelines)
     names = a.only or [c[0] for c in CONFIGS]
     overrides = {c[0]: c[2] for c in CONFIGS}
     for seq in a.seqs:   # perception once per sequence, before the pool (each worker then reads the cache)
@@ -234,10 +250,12 @@ def main() -> int:
     path = out / "target.json"
     results = json.loads(path.read_text()) if path.is_file() else {}
     done: dict = {}
+    evidence: dict = {}
     with ProcessPoolExecutor(a.jobs) as ex:
         for fut in as_completed([ex.submit(run_one, j) for j in jobs]):
             name, seq, fig, p = fut.result()
             ev = p.pop("evidence", [])
+            evidence[(name, seq, p["id"])] = ev
             cache = ROOT / ".cache" / "target-eval"
             (cache / f"evidence-{name}-{seq}-{p['id']}.json").write_text(json.dumps(ev, default=float))
             (cache / f"result-{name}-{seq}-{p['id']}.json").write_text(json.dumps([fig, p], default=float))
@@ -248,7 +266,8 @@ def main() -> int:
             print(f"{name} {seq}: " + ", ".join(f"{k} {fig[k]}" for k in KEYS), flush=True)
             if name == "chosen":
                 for q in fig["per_identity"]:
-                    timeline_png(seq, q, out / "target-timelines" / f"{seq}-id{q['id']:02d}.png")
+                    timeline_png(seq, q, out / "target-timelines" / f"{seq}-id{q['id']:02d}.png",
+                                 evidence.get((name, seq, q["id"])), fig.get("fps"))
             for q in fig["per_identity"]:
                 q.pop("timeline", None)
             results.setdefault(name, {})[seq] = fig

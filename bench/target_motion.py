@@ -156,6 +156,13 @@ CONFIGS = [
     ("link-10s", "tracklet link for 10 s after the tracker's max age", {"link_s": 10.0}),
     ("link-1.5mps", "tracklet link reach grown at 1.5 m/s (not max_speed_mps 2)", {"max_speed_mps": 1.5}),
     ("link-frames-1", "handover_frames 1 (gate and link)", {"handover_frames": 1}),
+    ("handover-3s", "gate handover window 3 s (not 5)", {"handover_s": 3.0}),
+    ("no-clearance", "any excluded track in the gate blocks a gate handover",
+     {"handover_clearance_m": 100.0, "handover_close_margin": 2.0}),
+    ("no-exit-rule", "motion re-ID also after the target was last seen at the image border", {"exit_margin": 0.0}),
+    ("no-gate-cap", "the gate grows without its 1.5 m cap", {"handover_max_gate_m": 100.0}),
+    ("gate-1.5mps", "gate growing at 1.5 m/s (not 1)", {"handover_speed_error_mps": 1.5}),
+    ("no-heading", "no heading check on the gate handover", {"handover_heading_error_mps": 100.0}),
 ]
 
 
