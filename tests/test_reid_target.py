@@ -101,6 +101,16 @@ def test_nearest_centre_selection_within_radius():
     assert sm2.target_id == 5
 
 
+def test_selection_radius_is_measured_from_the_camera_when_tracks_are_in_the_map():
+    """The loop gives the machine map-frame positions (a robot 10 m from the map origin):
+    the selection radius still measures the camera's distance to each person."""
+    sm = TargetStateMachine(ReIDSettings(selection=SelectionSettings(mode="nearest_center", radius_m=3.0)))
+    cam = [track(1, 290, 0, xyz=[0.0, 0.0, 2.0])]
+    in_map = [track(1, 290, 0, xyz=[12.0, 0.0, 0.0])]
+    sm.step(in_map, IMG, False, camera_tracks=cam)
+    assert sm.target_id == 1 and sm.state == TRACKING
+
+
 def test_unconfirmed_tracks_reported_at_the_start_are_selectable():
     """SORT reports every matched track during its first min_hits frames (confirmed=False):
     the target is chosen on the first frame, not after min_hits."""

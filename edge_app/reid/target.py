@@ -196,18 +196,20 @@ class TargetStateMachine:
             self.reidentifications += 1
 
     def step(self, tracks, image_shape, model_ready: bool, t: Optional[float] = None,
-             descriptors=None, workers_ok: bool = True, boxes=None) -> FramePlan:
+             descriptors=None, workers_ok: bool = True, boxes=None, camera_tracks=None) -> FramePlan:
         """Advance the state for this frame's tracks (at time ``t`` s, for the evidence
         checks; ``descriptors`` as in :meth:`apply_scores`); returns what to sample / score.
         ``workers_ok`` false (a re-ID worker is down): no re-identification of any kind.
-        ``boxes``: this frame's detection boxes (a handover needs the new track alone among them)."""
+        ``boxes``: this frame's detection boxes (a handover needs the new track alone among them).
+        ``camera_tracks``: the same tracks with camera-frame positions when ``tracks`` carry map
+        positions (the selection radius is a distance from the camera)."""
         self._frame += 1
         last = self._step_t
         self._frame_dt = None if t is None or last is None or t <= last else t - last
         self._step_t = t
         self.t = t
         if not self._auto_done and self.state == NONE:
-            self._auto_select(tracks, image_shape)
+            self._auto_select(tracks if camera_tracks is None else camera_tracks, image_shape)
         plan = FramePlan(self.generation)
         if self.target_id is None:
             return plan

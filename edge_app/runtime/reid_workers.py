@@ -178,7 +178,7 @@ class TargetReID:
                 self.reid_lag_ms.append((time.monotonic() - t_submit) * 1000.0)
                 m.apply_scores(gen, scores, in_map, descriptors, t=frame.t)
             plan = m.step(in_map, frame.bgr.shape, self.model_ready(), t=frame.t, descriptors=descriptors,
-                          workers_ok=not self._degraded(), boxes=boxes)
+                          workers_ok=not self._degraded(), boxes=boxes, camera_tracks=tracks)
             by_id = {t.id: t for t in tracks}
             self._submit(plan, frame, by_id, feature_maps)
             target = by_id.get(m.target_id) if m.target_id is not None else None
