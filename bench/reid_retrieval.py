@@ -505,14 +505,14 @@ def run(args) -> dict:
     vs = variants(f)
     first = {name: {str(fl): first_acceptance(sim_matrix(vs[name]), f["pid"], f["frame"], args.min_gap, 5, fl)
                     for fl in FIRST_FLOORS} for name in FIRST_DESCRIPTORS}
-    det = {}
-    caches = sorted((ROOT / ".cache" / "target-eval").glob("vtest-*.npz"), key=lambda p: p.stat().st_mtime)
-    if caches:
-        d = detector_boxes(caches[-1])
-        det["_cache"] = caches[-1].name
+    det = {}   # per perception cache of the target protocol (one per detector setting it was made with)
+    for cache in sorted((ROOT / ".cache" / "target-eval").glob("vtest-*.npz")):
+        d = detector_boxes(cache)
+        det[cache.name] = {}
         for name, x in (("cnn centred", prep(d["cnn"], True)), ("map 4 stripes centred", prep(stripes(d["map"], 4), True))):
             sim = sim_matrix([(x, 1.0)])
-            det[name] = {f"K{k} floor {fl}": departures(sim, d, 5.0, k, fl) for k in (3, 5) for fl in DEPARTURE_FLOORS}
+            det[cache.name][name] = {f"K{k} floor {fl}": departures(sim, d, 5.0, k, fl)
+                                     for k in (3, 5) for fl in DEPARTURE_FLOORS}
     return {"results": results, "first": first, "departures": det, "people": {s: int(len(np.unique(f["pid"]))) for s, f in per_seq.items()},
             "crops": {s: int(len(f["pid"])) for s, f in per_seq.items()}}
 
@@ -584,24 +584,21 @@ def report(res: dict, args) -> tuple:
                  + (f" ({', '.join(v['wrong'])})" if v["wrong"] else "") for v in per.values()]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     js["first_acceptance"] = res["first"]
-    if res["departures"]:
-        any_row = next(iter(res["departures"]["cnn centred"].values()))
-        lines += ["", "## The same rule on the detector's boxes, PETS09-S2L1 (target protocol's perception cache)", "",
-                  f"Detections at the loop's 5 Hz frames (`.cache/target-eval/{res['departures']['_cache']}`: the "
-                  "vtest-demo detector as the cache was made, 640 + fixed band INT8), each "
-                  "labelled with the gt person its box matches (IoU >= 0.5). After every departure of a person "
-                  f"for >= 5 s: {any_row['returns']} returns (gaps) and {any_row['exits']} exits (never back: "
-                  "any acceptance is wrong); gallery = all its detections before, negatives = everyone else "
-                  "detected so far, K-detection windows per person. Correct (returns re-acquired) / wrong "
-                  "(someone else taken).", "",
+    for cache, per_desc in res["departures"].items():
+        any_row = next(iter(per_desc["cnn centred"].values()))
+        lines += ["", f"## The same rule on the detector's boxes, PETS09-S2L1 (`.cache/target-eval/{cache}`)", "",
+                  "Detections at the loop's 5 Hz frames from the target protocol's perception cache (the "
+                  "vtest-demo detector as it was when the cache was made), each labelled with the gt person its "
+                  f"box matches (IoU >= 0.5). After every departure of a person for >= 5 s: {any_row['returns']} "
+                  f"returns (gaps) and {any_row['exits']} exits (never back: any acceptance is wrong); gallery = "
+                  "all its detections before, negatives = everyone else detected so far, K-detection windows per "
+                  "person. Correct (returns re-acquired) / wrong (someone else taken).", "",
                   "| descriptor | K, floor | correct | wrong |", "|---|---|---|---|"]
-        for name, per in res["departures"].items():
-            if name == "_cache":
-                continue
+        for name, per in per_desc.items():
             for key, v in per.items():
                 lines.append(f"| {name} | {key} | {len(v['correct'])} ({', '.join(map(str, v['correct']))}) | "
                              f"{len(v['wrong'])} ({', '.join(v['wrong'])}) |")
-        js["departures"] = res["departures"]
+    js["departures"] = res["departures"]
     return "\n".join(lines) + "\n", js
 
 
