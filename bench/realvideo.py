@@ -89,12 +89,13 @@ def detect_stage(settings: dict, seqs: list, max_frames, force: bool) -> None:
     embedder = Embedder(str(ROOT / base.export.models_dir), base.embedder, base.inference)
     for name, path in settings.items():
         cfg = load_cfg(path)
-        detector = PoseDetector(str(ROOT / cfg.export.models_dir), cfg.detector, cfg.inference)
         for seq in seqs:
             out = CACHE / name / f"{seq}.npz"
             if out.exists() and not force:
                 print(f"{out}: cached")
                 continue
+            # a fresh detector per sequence: an auto-placed band is this camera's own
+            detector = PoseDetector(str(ROOT / cfg.export.models_dir), cfg.detector, cfg.inference)
             rate = sequence_frame_rate(str(DATA / seq))
             src = SequenceClockSource(open_source(video_of(seq, cfg.export.cache_dir), cfg.source), rate, max_frames)
             rows = {"frame": [], "boxes": [], "scores": [], "keypoints": [], "emb": []}
