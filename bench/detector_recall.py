@@ -63,6 +63,8 @@ SETTINGS = {
                                                 "band": dict(BAND_125, placement="auto")}),
     "640 + band auto, int8": ("m640", {"imgsz": 640, "cpu_precision": "int8",
                                        "band": dict(BAND_M16, placement="auto")}),
+    # FP32 graphs (what FP16 on a GPU computes, near enough)
+    "640 + band auto, fp32": ("m640", {"imgsz": 640, "band": dict(BAND_M16, placement="auto")}),
 }
 THRESHOLDS = {"0.25": 0.25, "0.1": 0.1, "0.6": 0.6}
 FLOOR = 0.05   # detections kept for the precision/recall curve

@@ -5,7 +5,7 @@
 # (placement: auto) from the full pass's own people: a ground-plane fit of box height against
 # foot row, no rows given and nothing fitted on PETS09; off where the full pass finds everyone
 # large (TUD-Campus). Figures: bench/results/band_placement/detector_recall.md (PETS09-S2L1
-# recall / precision at score 0.25 0.88 / 0.94 at 0.95x the detect cost of 640 FP32; the rows
+# recall / precision at score 0.25 0.89 / 0.94 at 1.08x the detect cost of 640 FP32; the rows
 # fitted on PETS09 (15-60 %) gave 0.82 / 0.96 as first run, 0.90 / 0.95 inside the margin).
 # On a GPU the same two passes run FP16 (TensorRT/CUDA); cpu_precision only concerns the CPU.
 detector:
