@@ -15,6 +15,8 @@ import sys
 from pathlib import Path
 
 from edge_app import __version__
+from edge_app.cli_control import add_control_parser
+from edge_app.cli_eval import add_eval_parser
 from edge_app.config import ConfigError, dump_defaults, load_config
 from edge_app.runtime.exit_codes import (  # noqa: F401 (run_failure: the CLI's, for tests)
     CONFIG, OK, RunFailed, exit_code_for, is_user_fixable, run_failure)
@@ -24,20 +26,6 @@ log = logging.getLogger("edge_app")
 
 def _config(args, overrides: dict | None = None):
     return load_config(getattr(args, "config", None), overrides)
-
-
-def _print_json_or_table(figures: dict, table: str, json_path: str | None, plot=None) -> None:
-    """The table; with ``--json`` the figures and, where ``plot`` draws them, PNGs beside."""
-    print(table)
-    if json_path:
-        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(json_path).write_text(json.dumps(figures, indent=2) + "\n")
-        print(f"wrote {json_path}")
-        if plot is not None:
-            from edge_app.cli_plots import write_eval_plots
-
-            for line in write_eval_plots(plot, figures, json_path):
-                print(line)
 
 
 # --------------------------------------------------------------------------- commands
@@ -150,98 +138,6 @@ def cmd_record(args) -> int:
     return OK
 
 
-def cmd_eval(args) -> int:
-    cfg = _config(args)
-    if args.what == "mot":
-        from edge_app.eval.mot import eval_mot, format_mot_table
-
-        try:
-            if args.frames_jsonl:
-                from edge_app.eval.mot_video import format_run_table, score_run
-                from edge_app.eval.io import read_frames_jsonl
-
-                runs = [read_frames_jsonl(p) for p in args.frames_jsonl]
-                timings = [json.loads(Path(p).read_text()) for p in args.timing] if args.timing else None
-                figures = score_run(args.seq, runs, timings, cfg.runtime.rate_hz)
-                figures.setdefault("tracker", cfg.tracking.tracker)   # the run's config (make demo passes it)
-                _print_json_or_table(figures, format_run_table(figures), args.json, plot="mot")
-                return 0
-            videos = _mot_videos(args, cfg)
-            if videos is None:
-                figures = eval_mot(args.seq, args.tracker or cfg.tracking.tracker, cfg.tracking, fps=args.fps)
-                table = format_mot_table(figures)
-            else:
-                from edge_app.eval.mot_video import eval_mot_video, format_video_table
-                from edge_app.runtime.collect import run_collecting
-
-                figures = eval_mot_video(args.seq, videos, cfg, run_collecting, tracker=args.tracker,
-                                         max_frames=args.max_frames)
-                table = format_video_table(figures)
-        except (ValueError, OSError) as e:   # bad files, folders or arguments: one line
-            print(f"edge-app eval mot: {e}", file=sys.stderr)
-            return 2
-        _print_json_or_table(figures, table, args.json, plot="mot")
-    elif args.what == "groups":
-        from edge_app.eval.groups import eval_groups, format_groups_table
-
-        figures = eval_groups(args.scene, args.method, args.camera, cfg)
-        _print_json_or_table(figures, format_groups_table(figures), args.json, plot="groups")
-    elif args.what == "target":
-        from edge_app.eval.target import eval_ccf, eval_target_sequence, format_target_table
-
-        if args.seq:
-            from edge_app.eval.target_seq import format_target_seq_table
-            from edge_app.runtime.target_eval import eval_target_seq
-
-            figures = eval_target_seq(args.seq, cfg, args.video, args.ids, args.min_frames)
-            _print_json_or_table(figures, format_target_seq_table(figures), args.json)
-            return 0
-        if args.ccf:
-            figures = eval_ccf(args.ccf, cfg, cfg.export.models_dir)
-        elif args.sequence:
-            figures = eval_target_sequence(args.sequence, cfg, cfg.export.models_dir)
-        else:
-            print("edge-app eval target: give --seq DIR, --ccf DIR or --scene-run DIR", file=sys.stderr)
-            return 2
-        _print_json_or_table(figures, format_target_table(figures), args.json)
-    elif args.what == "scenes":
-        from edge_app.eval.scenes import eval_scene, format_scene_table
-        from edge_app.runtime.entry import run_pipeline
-
-        figures = eval_scene(args.scene, cfg, tracker=args.tracker, runner=run_pipeline)
-        _print_json_or_table(figures, format_scene_table(figures), args.json)
-    return 0
-
-
-# PETS09-S2L1 is OpenCV's vtest.avi (opencv samples/data): its file comes from the data step's cache
-VIDEO_FROM_DATA_STEP = {"PETS09-S2L1": "vtest.avi"}
-
-
-def _mot_videos(args, cfg):
-    """The video of each --seq (None: score det/det.txt). --video gives them in --seq order;
-    else a folder's own <DIR>/<name>.mp4, or PETS09-S2L1's vtest.avi from the data step."""
-    import os
-
-    if args.det_txt:
-        return None
-    if args.video:
-        return list(args.video)
-    from edge_app.eval.mot_video import video_of
-
-    found = []
-    for d in args.seq:
-        name = os.path.basename(os.path.normpath(d))
-        cached = os.path.join(os.path.expanduser(cfg.export.cache_dir), "data", VIDEO_FROM_DATA_STEP.get(name, ""))
-        found.append(video_of(d) or (cached if name in VIDEO_FROM_DATA_STEP and os.path.isfile(cached) else None))
-    if all(v is None for v in found):
-        return None
-    lacking = [d for d, v in zip(args.seq, found) if v is None]
-    if lacking:
-        raise ValueError(f"{', '.join(lacking)} has no video (give one --video per --seq, "
-                         f"or --det-txt to score det/det.txt for all)")
-    return found
-
-
 def cmd_scenes(args) -> int:
     cfg = _config(args)
     from edge_app.cli_scenes import load_or_build_bank, make_scene_files
@@ -292,9 +188,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"edge-app {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_parser_with(common))
 
-    def add_config(sp):
-        sp.add_argument("--config", "-c", help="YAML config (defaults: config/default.yaml values)")
+    _add_pipeline_parsers(sub, _add_config)
+    _add_model_and_recording_parsers(sub, _add_config)
+    add_eval_parser(sub, _add_config)
+    _add_scenes_parser(sub, _add_config)
+    add_control_parser(sub, _cmd_control)
 
+    cf = sub.add_parser("config", help="print the effective config, or the defaults as YAML")
+    _add_config(cf)
+    cf.add_argument("--dump-defaults", action="store_true")
+    cf.set_defaults(func=cmd_config)
+    return p
+
+
+def _add_config(sp) -> None:
+    sp.add_argument("--config", "-c", help="YAML config (defaults: config/default.yaml values)")
+
+
+def _add_pipeline_parsers(sub, add_config) -> None:
+    """run, profile, serve."""
     r = sub.add_parser("run", help="run the pipeline on a source, write frames.jsonl + timing.json")
     add_config(r)
     r.add_argument("--source", "-s", help="video, image folder, camera:N, oak, or .mcap recording")
@@ -327,6 +239,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "outputs.foxglove.port")
     sv.set_defaults(func=cmd_serve)
 
+
+def _add_model_and_recording_parsers(sub, add_config) -> None:
+    """export, record."""
     ex = sub.add_parser("export", help="export the models to ONNX (FP32 + FP16) and write the manifest")
     add_config(ex)
     ex.add_argument("--models-dir", help="override export.models_dir")
@@ -342,49 +257,8 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--max-frames", type=int, default=None)
     rc.set_defaults(func=cmd_record)
 
-    ev = sub.add_parser("eval", help="evaluation: mot | groups | target | scenes")
-    evs = ev.add_subparsers(dest="what", required=True)
-    m = evs.add_parser("mot", help="CLEAR MOT / IDF1 / HOTA on MOT15 sequences")
-    add_config(m)
-    m.add_argument("--seq", nargs="+", required=True, help="MOT15 sequence folders (det/, gt/)")
-    m.add_argument("--tracker", default=None,
-                   help="sort|bytetrack|depth_sort|appearance, or file (default: the config's tracking.tracker)")
-    m.add_argument("--video", nargs="+", help="one video per --seq (video frame k = gt frame k+1): run the "
-                   "whole pipeline on it; default: <DIR>/<name>.mp4 where present (PETS09-S2L1: vtest.avi)")
-    m.add_argument("--det-txt", action="store_true", help="track det/det.txt even where a video is present")
-    m.add_argument("--max-frames", type=int, default=None, help="video: score only the first N frames")
-    m.add_argument("--frames-jsonl", nargs="+", help="score finished runs instead (one frames.jsonl per --seq, "
-                   "of that sequence's video, e.g. out/demo/frames.jsonl)")
-    m.add_argument("--timing", nargs="+", help="with --frames-jsonl: their timing.json (Hz, deadline misses)")
-    m.add_argument("--fps", type=float, default=None,
-                   help="frame rate of sequences without seqinfo.ini (TUD-*: 25); trackers that count "
-                        "seconds need it")
-    m.add_argument("--json")
-    g = evs.add_parser("groups", help="group detection P/R/F1 and group tracking on ETH/UCY")
-    add_config(g)
-    g.add_argument("--scene", required=True, help="folder with obsmat.txt and groups.txt")
-    g.add_argument("--method", default="regroup", choices=["regroup", "regroup-metric", "ncuts", "stsc"])
-    g.add_argument("--camera", default="still", choices=["still", "moving"])
-    g.add_argument("--json")
-    t = evs.add_parser("target", help="target re-ID: per-identity protocol on a MOT sequence (--seq), "
-                                      "ccf one-class protocol (--ccf) or a finished run on a made scene")
-    add_config(t)
-    t.add_argument("--seq", help="MOT-layout sequence (seqinfo.ini, gt/gt.txt): every identity with "
-                                 ">= --min-frames visible frames is followed from its first sighting")
-    t.add_argument("--video", help="--seq: the sequence's video (default: the video in the sequence folder)")
-    t.add_argument("--ids", type=int, nargs="+", help="--seq: only these gt ids")
-    t.add_argument("--min-frames", type=int, default=50, help="--seq: visible frames an identity needs")
-    t.add_argument("--ccf", help="folder of pNN.jpg / nNN-XX.jpg crops")
-    t.add_argument("--scene-run", "--sequence", dest="sequence",
-                   help="a made scene (or its run folder) with gt/target.txt: score its frames.jsonl")
-    t.add_argument("--json")
-    sc = evs.add_parser("scenes", help="the whole pipeline on a made benchmark scene")
-    add_config(sc)
-    sc.add_argument("--scene", required=True)
-    sc.add_argument("--tracker", default=None)
-    sc.add_argument("--json")
-    ev.set_defaults(func=cmd_eval)
 
+def _add_scenes_parser(sub, add_config) -> None:
     scn = sub.add_parser("scenes", help="benchmark scenes")
     scs = scn.add_subparsers(dest="scenes_cmd", required=True)
     mk = scs.add_parser("make", help="render a scene from ETH/UCY trajectories")
@@ -399,16 +273,6 @@ def build_parser() -> argparse.ArgumentParser:
     spb.add_argument("--small", action="store_true", help="ccf + bus/zidane only, no vtest.avi")
     spb.add_argument("--rebuild", action="store_true")
     scn.set_defaults(func=cmd_scenes)
-
-    from edge_app.cli_control import add_control_parser
-
-    add_control_parser(sub, _cmd_control)
-
-    cf = sub.add_parser("config", help="print the effective config, or the defaults as YAML")
-    add_config(cf)
-    cf.add_argument("--dump-defaults", action="store_true")
-    cf.set_defaults(func=cmd_config)
-    return p
 
 
 def _parser_with(common):
