@@ -271,6 +271,7 @@ reid:
     handover_close_margin: 0.1  # handover: an excluded track nearer than handover_clearance_m is tolerated when the new track's descriptor is at least this much nearer the target's gallery than anyone else's (needs calibration) [source: ours]
     handover_margin: 0.0  # calibration of a handover: the new track's descriptor must be at least this much nearer the target's gallery than anyone else's (a guard against a tracker's id swap; the gate decides) [source: ours (set on PETS09-S2L1: -0.1 let a wrong handover through)]
     link_s: 5.0  # tracklet link: up to this long after the tracker dropped the target's track (its max age after the last sighting), the one new track born within reach of the last sighting (gate_margin_m + max_speed_mps * gap), with no other birth there and no other hidden person who could be there, is the target (0 = off) [source: ours (as handover_s, counted from the track's end)]
+    motion_min_sightings: 2  # gate handover and tracklet link: only for a target seen in at least this many frames (one sighting has no velocity: the gate predicts it standing, and a track that flashed once at a border may be anyone) [source: ours]
     centred: true  # calibration: remove the mean descriptor of everyone seen before the cosine [source: ours]
     gallery_size: 100  # calibration: descriptors kept of the target and of the others [source: ours]
   # 3-D target in the map frame

@@ -420,6 +420,7 @@ def test_a_new_track_alone_where_the_target_was_is_handed_over_and_not_when_some
     sm = TargetStateMachine(levers(calibration=False, handover_s=1.0))
     a, b = box_track(1, 100.0, 0), box_track(2, 400.0, 1)
     sm.select(1, [a, b])
+    sm.step([a, b], IMG, False, t=-0.2)                 # seen twice: a target seen once has no motion
     sm.step([a, b], IMG, False, t=0.0)
     new = box_track(9, 110.0, 0)                        # 10 px from where the target was
     near_b = box_track(2, 140.0, 1)                     # the excluded person walks up
@@ -429,12 +430,14 @@ def test_a_new_track_alone_where_the_target_was_is_handed_over_and_not_when_some
     assert sm.state == REIDENTIFIED and sm.target_id == 9 and sm.handovers == 1 and sm.score is None
     sm2 = TargetStateMachine(levers(calibration=False, handover_s=1.0))
     sm2.select(1, [a])
+    sm2.step([a], IMG, False, t=-0.2)
     sm2.step([a], IMG, False, t=0.0)
     unreported = np.array([130.0, 100.0, 198.0, 270.0])  # a detection no track reports yet (tentative)
     sm2.step([new], IMG, False, t=0.2, boxes=np.stack([new.box, unreported]))
     assert sm2.state == LOST and sm2.rejected == {"handover_ambiguous": 1}
     sm3 = TargetStateMachine(levers(calibration=False, handover_s=1.0))
     sm3.select(1, [a])
+    sm3.step([a], IMG, False, t=-0.2)
     sm3.step([a], IMG, False, t=0.0)
     sm3.step([new], IMG, False, t=0.2, workers_ok=False)
     assert sm3.state == LOST                             # a worker is down: no re-identification
@@ -556,6 +559,7 @@ def test_no_handover_far_off_the_prediction_nor_after_the_target_walked_out_of_t
     out = TargetStateMachine(levers(**kw))                     # last seen at the image's right border
     a = box_track(1, IMG[1] - 60.0, 0)
     out.select(1, [a])
+    out.step([a], IMG, False, t=-0.2)
     out.step([a], IMG, False, t=0.0)
     out.step([], IMG, False, t=1.0)
     newcomer = box_track(9, IMG[1] - 60.0, 0)
@@ -768,3 +772,21 @@ def test_no_gate_handover_when_a_known_person_hidden_near_the_birth_could_be_the
         sm.step([new, known] if known_in_view else [new], IMG, False, t=2.0, boxes=np.stack([new.box]))
         assert sm.state == expect
     assert TargetStateMachine(levers(**kw)).rejected == {} and sm.handovers == 1
+
+
+def test_no_motion_reidentification_of_a_target_seen_in_one_frame_only():
+    """A target seen once has no velocity (the gate predicts it standing) and may be anyone
+    who flashed by: neither the gate handover nor the link takes a new track where it was;
+    seen twice (motion_min_sightings 2), both do."""
+    for seen, expect in ((1, LOST), (2, REIDENTIFIED)):
+        for kw in (dict(handover_s=5.0), dict(link_s=5.0)):
+            sm = TargetStateMachine(levers(calibration=False, handover_frames=1, **kw), track_lifetime_s=0.0)
+            a = box_track(1, 200.0, 0)
+            sm.select(1, [a])
+            for k in range(seen):
+                sm.step([a], IMG, False, t=0.2 * k)
+            new = box_track(9, 205.0, 0)
+            sm.step([new], IMG, False, t=1.0, boxes=np.stack([new.box]))
+            assert sm.state == expect, (seen, kw)
+            if seen == 1 and "handover_s" in kw:
+                assert sm.rejected == {"handover_seen_once": 1}

@@ -153,6 +153,10 @@ class TargetSettings:
                           "sighting (gate_margin_m + max_speed_mps * gap), with no other birth there and no other "
                           "hidden person who could be there, is the target (0 = off)", min=0.0,
                           source="ours (as handover_s, counted from the track's end)")
+    motion_min_sightings: int = param(2, "gate handover and tracklet link: only for a target seen in at least this "
+                                      "many frames (one sighting has no velocity: the gate predicts it standing, "
+                                      "and a track that flashed once at a border may be anyone)", min=1,
+                                      source=OURS)
     centred: bool = param(True, "calibration: remove the mean descriptor of everyone seen before the cosine",
                           source=OURS)
     gallery_size: int = param(100, "calibration: descriptors kept of the target and of the others",

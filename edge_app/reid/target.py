@@ -259,6 +259,9 @@ class TargetStateMachine:
         if not (ts.handover_s > 0 and t is not None and self.last_seen_t is not None
                 and t - self.last_seen_t <= ts.handover_s):
             return False
+        if len(self.evidence.history) < ts.motion_min_sightings:
+            self._reject("handover_seen_once")    # no velocity to predict with
+            return False
         if t - self.last_seen_t < self.track_lifetime_s:
             self._reject("handover_track_alive")  # the tracker did not give the target's track to it
             return False
@@ -309,7 +312,8 @@ class TargetStateMachine:
         is the target after ``handover_frames`` frames in a row (and, with calibration, its
         appearance not nearer anyone else seen by more than ``-handover_margin``)."""
         ts = self.settings.target
-        if ts.link_s <= 0 or t is None or self.last_seen_t is None or not self.evidence.history:
+        if (ts.link_s <= 0 or t is None or self.last_seen_t is None
+                or len(self.evidence.history) < max(ts.motion_min_sightings, 1)):
             return False
         gap = t - self.last_seen_t
         if gap < self.track_lifetime_s or gap > self.track_lifetime_s + ts.link_s:
