@@ -790,3 +790,85 @@ def test_no_motion_reidentification_of_a_target_seen_in_one_frame_only():
             assert sm.state == expect, (seen, kw)
             if seen == 1 and "handover_s" in kw:
                 assert sm.rejected == {"handover_seen_once": 1}
+
+
+# ------------------------------- overruling the tracker on appearance (a birth while the target's track lived)
+
+def _walk_then_lose_seen(sm, desc, known_dy=150.0):
+    """As _walk_then_lose, with descriptors: the target (1) looks like ``desc(0)``, the person
+    beside it (2, excluded) like ``desc(1)``; both galleries are filled."""
+    b = None
+    for j in range(6):
+        a = box_track(1, 100.0 + 20.0 * j, 0)
+        b = box_track(2, 100.0 + 20.0 * j, 1)
+        b.box = b.box + np.array([0.0, known_dy, 0.0, known_dy])
+        if j == 0:
+            sm.select(1, [a, b])
+        sm.step([a, b], IMG, False, t=0.2 * j, descriptors=np.stack([desc(0), desc(1)]))
+    return b
+
+
+def _people(seed=5):
+    rng = np.random.default_rng(seed)
+    base = rng.normal(0, 1, (2, 64)).astype(np.float32)
+    return lambda k: base[k] + rng.normal(0, 0.05, 64).astype(np.float32)   # noqa: E731
+
+
+def test_a_new_track_on_the_path_while_the_trackers_track_lives_is_handed_over_only_when_it_looks_like_the_target():
+    """The tracker (max age 3 s) keeps the target's track but starts a new one on the target 1 s
+    after the loss: without descriptors the machine waits for the tracker; with them the new
+    track is the target when it is clearly nearer the target's gallery than anyone else's
+    (handover_close_margin), and not when it looks like the known person."""
+    desc = _people()
+    kw = dict(handover_s=5.0, handover_frames=1, plausibility=False, handover_close_margin=0.1)
+    for looks, calibration, expect in ((0, True, REIDENTIFIED), (1, True, LOST), (0, False, LOST)):
+        sm = TargetStateMachine(levers(calibration=calibration, **kw), track_lifetime_s=3.0)
+        known = _walk_then_lose_seen(sm, desc)
+        new = box_track(9, 300.0, 0)                                 # on the prediction at t = 2 s
+        sm.step([new, known], IMG, False, t=2.0, descriptors=np.stack([desc(looks), desc(1)]),
+                boxes=np.stack([new.box, known.box]))
+        assert sm.state == expect, (looks, calibration)
+        assert sm.handovers == (expect == REIDENTIFIED)
+        if not calibration:
+            assert sm.rejected == {"handover_track_alive": 1}
+
+
+def test_a_known_person_hidden_near_the_birth_does_not_block_a_new_track_that_clearly_looks_like_the_target():
+    """The person who walked beside the target is hidden too (a competitor by motion): the new
+    track on the target's path is the target only when its descriptor says so by
+    handover_close_margin; when it looks like the hidden person it is not handed over."""
+    desc = _people(6)
+    kw = dict(calibration=True, handover_s=5.0, handover_frames=1, plausibility=False, handover_close_margin=0.1)
+    for looks, expect in ((0, REIDENTIFIED), (1, LOST)):
+        sm = TargetStateMachine(levers(**kw))
+        _walk_then_lose_seen(sm, desc)
+        new = box_track(9, 300.0, 0)
+        sm.step([new], IMG, False, t=2.0, descriptors=np.stack([desc(looks)]), boxes=np.stack([new.box]))
+        assert sm.state == expect
+        if expect == LOST:
+            assert sm.rejected == {"handover_competitor": 1}
+
+
+def test_a_birth_while_the_targets_track_lived_is_linked_when_it_clearly_looks_like_the_target():
+    """The target turned back while hidden (off its prediction: no gate handover) and the
+    tracker started a new track on it 0.6 s after the loss, while it still kept the target's
+    own: without descriptors the link refuses it (the tracker's word); with them it links it
+    when it is clearly nearer the target's gallery than the known person's."""
+    desc = _people(7)
+    for looks, calibration, expect in ((0, True, REIDENTIFIED), (1, True, LOST), (0, False, LOST)):
+        sm = TargetStateMachine(levers(calibration=calibration, handover_s=5.0, link_s=5.0, handover_frames=1,
+                                       plausibility=False), track_lifetime_s=3.0)
+        known = None
+        for j in range(6):
+            a = box_track(1, 100.0 + 20.0 * j, 0)
+            known = box_track(2, 500.0, 1)
+            known.box = known.box + np.array([0.0, 150.0, 0.0, 150.0])
+            if j == 0:
+                sm.select(1, [a, known])
+            sm.step([a, known], IMG, False, t=0.2 * j, descriptors=np.stack([desc(0), desc(1)]))
+        back = box_track(9, 60.0, 0)                  # 1.4 m behind its last place, 2 m off its prediction
+        for t in (1.6, 1.8):
+            sm.step([back, known], IMG, False, t=t, descriptors=np.stack([desc(looks), desc(1)]),
+                    boxes=np.stack([back.box, known.box]))
+        assert sm.state == expect, (looks, calibration, sm.rejected)
+        assert sm.links == (expect == REIDENTIFIED) and sm.handovers == 0

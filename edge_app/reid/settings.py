@@ -140,9 +140,11 @@ class TargetSettings:
     handover_heading_error_mps: float = param(1.0, "handover: the new track's own velocity (the tracker's) may differ "
                                               "from the target's last velocity by at most this (m/s)", min=0.0,
                                               source="ours (walkers change speed/heading ~1 m/s within 1-3 s)")
-    handover_close_margin: float = param(0.1, "handover: an excluded track nearer than handover_clearance_m is "
-                                         "tolerated when the new track's descriptor is at least this much nearer "
-                                         "the target's gallery than anyone else's (needs calibration)",
+    handover_close_margin: float = param(0.1, "handover and link: an excluded track nearer than "
+                                         "handover_clearance_m, another hidden person who could be the new track, "
+                                         "or the target's own track still kept by the tracker are tolerated when the "
+                                         "new track's descriptor is at least this much nearer the target's gallery "
+                                         "than anyone else's (needs calibration)",
                                          min=-2.0, max=2.0, source=OURS)
     handover_margin: float = param(0.0, "calibration of a handover: the new track's descriptor must be at least "
                                    "this much nearer the target's gallery than anyone else's (a guard against a "

@@ -245,16 +245,17 @@ class TargetStateMachine:
         (the tracker replaced its id; no model needed) when, in ``handover_frames`` frames
         (a frame where the gate holds nobody does not break the run), it is the only track
         inside the target's predicted gate that is not on the exclusion list (and never shared
-        it with another such track), the target's own track has outlived the tracker's
-        ``track_lifetime_s`` (until then the tracker would have matched the target to it), the target was
-        not last seen at the image border (``exit_margin``), every excluded track there (a
-        person known not to be the target) stands at least ``handover_clearance_m`` farther
-        from the prediction, unless the new track's appearance is nearer the target's
-        gallery than anyone else's by ``handover_close_margin``, no detection that no track
-        reports is there (a newcomer), no one else hidden since before its birth could be it
-        (:meth:`TrackLinker.competitor`), its own velocity is within ``handover_heading_error_mps``
-        of the target's, and, with calibration on, its appearance is not
-        nearer anyone else seen by more than ``-handover_margin``."""
+        it with another such track), the target was seen in ``motion_min_sightings`` frames and
+        not last seen at the image border (``exit_margin``), no detection that no track reports
+        is there (a newcomer), its own velocity is within ``handover_heading_error_mps`` of the
+        target's, and, with calibration on, its appearance is not nearer anyone else seen by
+        more than ``-handover_margin``. Three more objections stand unless its appearance is
+        *clearly* the target's (calibration on, nearer the target's gallery than anyone else's by
+        ``handover_close_margin``; without descriptors they always stand): the target's own
+        track has not outlived the tracker's ``track_lifetime_s`` (the tracker kept it and did not
+        match it to the new track), an excluded track (a person known not to be the target)
+        stands within ``handover_clearance_m`` as near the prediction, or someone else hidden
+        since before its birth could be it (:meth:`TrackLinker.competitor`)."""
         ts = self.settings.target
         if not (ts.handover_s > 0 and t is not None and self.last_seen_t is not None
                 and t - self.last_seen_t <= ts.handover_s):
@@ -262,7 +263,8 @@ class TargetStateMachine:
         if len(self.evidence.history) < ts.motion_min_sightings:
             self._reject("handover_seen_once")    # no velocity to predict with
             return False
-        if t - self.last_seen_t < self.track_lifetime_s:
+        alive = t - self.last_seen_t < self.track_lifetime_s
+        if alive and not ts.calibration:
             self._reject("handover_track_alive")  # the tracker did not give the target's track to it
             return False
         if self.evidence.left_view(image_shape, ts.exit_margin):
@@ -273,19 +275,18 @@ class TargetStateMachine:
             if crowded is not None:               # the checks failed (not just an empty gate)
                 self._handover_streak = {}
             return False
-        if self.linker.competitor(tid, self._own, self.track_lifetime_s + max(ts.link_s, ts.handover_s)):
-            self._reject("handover_competitor")   # someone else hidden near its birth could be the new track
-            self._handover_streak = {}
-            return False
         m = self.evidence.appearance_margin(vis[tid], descriptors) if ts.calibration else None
+        looks = m is not None and m >= ts.handover_close_margin   # nearer the target than anyone seen, clearly
         heading = self.evidence.heading_error(vis[tid], self._frame_dt)
         why = None
-        if heading is not None and heading > ts.handover_heading_error_mps:
+        if not looks and self.linker.competitor(tid, self._own, self.track_lifetime_s + max(ts.link_s, ts.handover_s)):
+            why = "handover_competitor"         # someone else hidden near its birth could be the new track
+        elif heading is not None and heading > ts.handover_heading_error_mps:
             why = "handover_heading"            # it walks another way than the target did
         elif ts.calibration and (m is None or m < ts.handover_margin):
             why = "handover_appearance"
-        elif crowded and (m is None or m < ts.handover_close_margin):
-            why = "handover_ambiguous"
+        elif (crowded or alive) and not looks:  # alive: the tracker kept the target's track and did not match it
+            why = "handover_ambiguous" if crowded else "handover_track_alive"
         if why is not None:
             self._reject(why)
             self._handover_streak = {}
@@ -310,19 +311,25 @@ class TargetStateMachine:
         target's track (``track_lifetime_s`` after the last sighting) and for ``link_s`` more,
         the one new track born within the target's reach, with nobody else who could be it,
         is the target after ``handover_frames`` frames in a row (and, with calibration, its
-        appearance not nearer anyone else seen by more than ``-handover_margin``)."""
+        appearance not nearer anyone else seen by more than ``-handover_margin``). With
+        calibration, tracks born while the tracker still kept the target's track count too,
+        from the loss on (candidates and blockers), and such a one is linked only when its
+        appearance is nearer the target's gallery than anyone else's by ``handover_close_margin``
+        (it overrules the tracker, which did not match it to the target's track)."""
         ts = self.settings.target
         if (ts.link_s <= 0 or t is None or self.last_seen_t is None
                 or len(self.evidence.history) < max(ts.motion_min_sightings, 1)):
             return False
         gap = t - self.last_seen_t
-        if gap < self.track_lifetime_s or gap > self.track_lifetime_s + ts.link_s:
+        # with the appearance guard, births while the target's own track lived count too (below)
+        alive_s = 0.0 if ts.calibration else self.track_lifetime_s
+        if gap < alive_s or gap > self.track_lifetime_s + ts.link_s:
             return False
         if self.evidence.left_view(image_shape, ts.exit_margin):
             return False
         excluded = set(self._excluded) if ts.exclusion else set()
         tid, why = self.linker.candidate(self.evidence.history[-1], self._own, excluded,
-                                         self.track_lifetime_s + ts.link_s, self.track_lifetime_s)
+                                         self.track_lifetime_s + ts.link_s, alive_s)
         if tid is None or tid not in vis:
             if why is not None:
                 self._reject(why)
@@ -330,7 +337,9 @@ class TargetStateMachine:
             return False
         if ts.calibration:
             m = self.evidence.appearance_margin(vis[tid], descriptors)
-            if m is None or m < ts.handover_margin:
+            # born while the tracker kept the target's track and did not match it: clearly nearer the target
+            early = self.linker.first[tid][0][0] - self.last_seen_t < self.track_lifetime_s
+            if m is None or m < (ts.handover_close_margin if early else ts.handover_margin):
                 self._reject("link_appearance")
                 self._link_streak = {}
                 return False

@@ -9,7 +9,10 @@ where leaves no one else:
   way it turned while hidden);
 - it was born after the tracker dropped the target's own track (its max age): a track born
   while that track lived is one the tracker, which had the target's motion and appearance,
-  did not take for the target, so it is neither a candidate nor counted against one;
+  did not take for the target, so it is neither a candidate nor counted against one
+  (``lifetime_s``; the state machine passes 0 when it has the appearance guard, and then
+  asks such a birth to look clearly like the target: the tracker's refusal is weak evidence
+  on a crowd where its colour/CNN cost separates people poorly);
 - it is the only such birth since the loss (a second one: either could be the target);
 - no other person's track ended (unseen since) within the same window with the birth
   within that person's reach: a hidden known person could be the one who reappeared;
