@@ -31,7 +31,7 @@ PROFILE = ROOT / "config" / "profiles" / "vtest-demo.yaml"
 RESULTS = ROOT / "bench" / "results"
 
 OFF = {"plausibility": False, "calibration": False, "handover_s": 0.0, "link_s": 0.0, "confirm_frames": 1,
-       "lost_after_s": 0.0}
+       "lost_after_s": 0.0, "track_min_frames": 1, "track_high_share": 0.0, "model_after_exit": True}
 # (name, what it changes, reid overrides); "chosen" is the default config (config/default.yaml)
 CONFIGS = [
     ("chosen", "the defaults (all levers as chosen)", {}),
@@ -41,7 +41,12 @@ CONFIGS = [
     ("no-motion", "chosen, neither gate handover nor tracklet link", {"target": {"handover_s": 0.0, "link_s": 0.0}}),
     ("no-calibration", "chosen, calibration off (model re-ID on score + plausibility; no appearance guard on "
      "handovers)", {"target": {"calibration": False}}),
-    ("margin-0.3", "chosen, model re-ID at a calibration margin of 0.3 (not 0.7)", {"target": {"calib_margin": 0.3}}),
+    ("no-track-evidence", "chosen, model re-ID on 3 scored frames in a row (confirm_frames) without the track-level "
+     "evidence (track_min_frames 1)", {"target": {"track_min_frames": 1, "track_high_share": 0.0}}),
+    ("model-after-exit", "chosen, model re-ID also after the target was last seen at the image border",
+     {"target": {"model_after_exit": True}}),
+    ("margin-0.7", "chosen, model re-ID at a calibration margin of 0.7 (not 0)", {"target": {"calib_margin": 0.7}}),
+    ("margin-0.3", "chosen, model re-ID at a calibration margin of 0.3 (not 0)", {"target": {"calib_margin": 0.3}}),
     ("no-plausibility", "chosen, plausibility off", {"target": {"plausibility": False}}),
     ("no-centring", "chosen, calibration on raw descriptors", {"target": {"centred": False}}),
     ("confirm-1", "chosen, one frame confirmation of model re-ID", {"target": {"confirm_frames": 1}}),
@@ -58,6 +63,9 @@ CONFIGS = [
     ("loose-gate", "chosen, gate capped at 2.5 m (not 1.5) and the appearance guard at -0.1 (not 0)",
      {"target": {"handover_max_gate_m": 2.5, "handover_margin": -0.1}}),
     ("gate-1.5", "chosen, gate growing at 1.5 m/s (not 1)", {"target": {"handover_speed_error_mps": 1.5}}),
+    ("no-pseudo", "chosen, pseudo-negatives off", {"memory": {"pseudo_negatives": False}}),
+    ("delta-sim-0.5", "chosen, memory delta_sim 0.5", {"memory": {"delta_sim": 0.5}}),
+    ("delta-sim-0.3", "chosen, memory delta_sim 0.3", {"memory": {"delta_sim": 0.3}}),
     ("ocbp-no-pseudo", "ocbp, pseudo-negatives off", {"target": OFF, "memory": {"pseudo_negatives": False}}),
     ("ocbp-delta-sim-0.5", "ocbp, memory delta_sim 0.5", {"target": OFF, "memory": {"delta_sim": 0.5}}),
     ("ocbp-delta-sim-0.3", "ocbp, memory delta_sim 0.3", {"target": OFF, "memory": {"delta_sim": 0.3}}),

@@ -13,7 +13,8 @@ from edge_app.types import Frame, Track
 
 IMG = (480, 640, 3)
 # OCBP's own decision: the evidence checks, the motion handover and the grace period off
-OCBP_ONLY = {"plausibility": False, "calibration": False, "handover_s": 0.0, "link_s": 0.0, "lost_after_s": 0.0}
+OCBP_ONLY = {"plausibility": False, "calibration": False, "handover_s": 0.0, "link_s": 0.0, "lost_after_s": 0.0,
+             "track_min_frames": 1, "track_high_share": 0.0, "model_after_exit": True}
 
 
 def track(i, x=100.0, det=0, xyz=None):
@@ -367,7 +368,7 @@ def test_target_output_says_measured_or_predicted_since_when_and_the_generation(
 
 def levers(**kw):
     base = dict(confirm_frames=1, plausibility=True, calibration=True, handover_s=0.0, link_s=0.0, lost_after_s=0.0,
-                handover_frames=1,
+                handover_frames=1, track_min_frames=1, track_high_share=0.0,
                 calib_margin=0.05, gate_margin_m=0.5, max_speed_mps=2.0)
     base.update(kw)
     return ReIDSettings(target=TargetSettings(**base))

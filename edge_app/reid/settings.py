@@ -135,7 +135,8 @@ class TargetSettings:
                                    min=0.1, source="anthropometry")
     calibration: bool = param(True, "re-identify only a candidate whose descriptor is nearer the target's "
                               "gallery than anyone else's by calib_margin", source=OURS)
-    calib_margin: float = param(0.7, "calibration: cosine margin over the nearest other person", min=-2.0,
+    calib_margin: float = param(0.0, "calibration: cosine margin over the nearest other person (0: nearer the "
+                                "target's gallery than anyone else's; the track-level evidence decides)", min=-2.0,
                                 max=2.0, source=OURS)
     handover_heading_error_mps: float = param(1.0, "handover: the new track's own velocity (the tracker's) may differ "
                                               "from the target's last velocity by at most this (m/s)", min=0.0,
@@ -159,6 +160,15 @@ class TargetSettings:
                                       "many frames (one sighting has no velocity: the gate predicts it standing, "
                                       "and a track that flashed once at a border may be anyone)", min=1,
                                       source=OURS)
+    track_min_frames: int = param(10, "track-level evidence: a model re-identification needs the candidate's track "
+                                  "scored at least this many frames since the target was selected (2 s at 5 Hz)",
+                                  min=1, source=OURS)
+    track_high_share: float = param(0.9, "track-level evidence: and at least this share of its scored frames above "
+                                    "delta_reid (one run of high scores after low ones is not enough)", min=0.0,
+                                    max=1.0, source=OURS)
+    model_after_exit: bool = param(False, "a model re-identification also after the target was last seen at the "
+                                   "image border (exit_margin): people walking in there are strangers the model "
+                                   "was never trained against", source=OURS)
     centred: bool = param(True, "calibration: remove the mean descriptor of everyone seen before the cosine",
                           source=OURS)
     gallery_size: int = param(100, "calibration: descriptors kept of the target and of the others",

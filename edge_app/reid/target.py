@@ -22,6 +22,7 @@ from typing import Optional
 
 import numpy as np
 
+from edge_app.reid.decision import ScoreLedger, model_objection
 from edge_app.reid.evidence import Evidence
 from edge_app.reid.settings import ReIDSettings
 from edge_app.reid.target_link import TrackLinker
@@ -90,6 +91,8 @@ class TargetStateMachine:
         self._own: set = set()                     # the target's track ids this generation
         self._link_streak: dict = {}               # linked track id -> frames in a row
         self.links = 0
+        self.ledger = ScoreLedger(settings.target, settings.target.max_excluded)
+        self._image_shape = None
 
     @property
     def excluded(self) -> set:
@@ -124,6 +127,7 @@ class TargetStateMachine:
         self.linker = TrackLinker(self.settings.target, self.settings.target.max_excluded)
         self._own = set() if track_id is None else {track_id}
         self._link_streak = {}
+        self.ledger = ScoreLedger(self.settings.target, self.settings.target.max_excluded)
         self.log.clear()
 
     def _auto_select(self, tracks, image_shape) -> None:
@@ -168,6 +172,7 @@ class TargetStateMachine:
         if self.target_id in current:
             return
         ts = self.settings.target
+        self.ledger.add({i: s for i, s in scores.items() if i in current})
         keep = {}
         for i, s in scores.items():
             if i in current:   # the evidence of every scored candidate (benches read it)
@@ -181,7 +186,8 @@ class TargetStateMachine:
             elif ts.exclusion and i in self._excluded:
                 why = "excluded"
             else:
-                why = self.evidence.reject(current[i], descriptors, self.t)
+                why = (self.evidence.reject(current[i], descriptors, self.t)
+                       or model_objection(self.ledger, self.evidence, ts, i, self._image_shape))
             if why is None:
                 keep[i] = s
             else:
@@ -208,6 +214,7 @@ class TargetStateMachine:
         self._frame_dt = None if t is None or last is None or t <= last else t - last
         self._step_t = t
         self.t = t
+        self._image_shape = image_shape
         if not self._auto_done and self.state == NONE:
             self._auto_select(tracks if camera_tracks is None else camera_tracks, image_shape)
         plan = FramePlan(self.generation)

@@ -1,0 +1,90 @@
+"""Track-level evidence of a model re-identification (edge_app.reid.decision) in the state
+machine: the candidate track's scores since the loss, and where the target left."""
+import numpy as np
+
+from edge_app.reid.decision import ScoreLedger
+from edge_app.reid.settings import ReIDSettings, TargetSettings
+from edge_app.reid.target import LOST, REIDENTIFIED, TargetStateMachine
+from edge_app.types import Track
+
+IMG = (480, 640, 3)
+
+
+def settings(**kw):
+    base = dict(confirm_frames=1, plausibility=False, calibration=False, handover_s=0.0, link_s=0.0,
+                lost_after_s=0.0, track_min_frames=4, track_high_share=0.75)
+    base.update(kw)
+    return ReIDSettings(target=TargetSettings(**base))
+
+
+def person(i, x, det=0):
+    return Track(id=i, box=np.array([x, 150.0, x + 60.0, 330.0]), score=0.9, det_index=det)
+
+
+def lose_target(sm, last_x=300.0):
+    a = person(1, last_x)
+    sm.select(1, [a])
+    for k in range(3):
+        sm.step([a], IMG, False, t=0.2 * k)
+    return 0.6
+
+
+def scored(sm, tid, x, scores, t0):
+    c = person(tid, x)
+    for k, s in enumerate(scores):
+        t = t0 + 0.2 * k
+        sm.step([c], IMG, True, t=t)
+        sm.apply_scores(sm.generation, {tid: s}, [c], t=t)
+        if sm.state != LOST:
+            return k
+    return None
+
+
+def test_a_track_that_scored_low_before_its_high_run_is_not_the_target():
+    sm = TargetStateMachine(settings())
+    t0 = lose_target(sm)
+    # a stranger the model is unsure about: low, low, then a run of high scores
+    assert scored(sm, 7, 320.0, [0.01, 0.02, 0.99, 0.99, 0.99, 0.99], t0) is None
+    assert sm.state == LOST and sm.rejected["track_evidence"] >= 4
+    assert sm.ledger.counts(7) == (6, 4)                 # 4 / 6 high: below the 0.75 share
+    # it keeps scoring high: 6 / 8 reaches the share at its second frame more
+    assert scored(sm, 7, 320.0, [0.99] * 6, t0 + 2.0) == 1
+    assert sm.state == REIDENTIFIED and sm.target_id == 7
+
+
+def test_a_track_scored_high_from_its_first_frame_is_the_target_after_track_min_frames():
+    sm = TargetStateMachine(settings())
+    t0 = lose_target(sm)
+    assert scored(sm, 9, 320.0, [0.99] * 6, t0) == 3     # the 4th scored frame
+    assert sm.state == REIDENTIFIED and sm.target_id == 9
+
+
+def test_no_model_reidentification_after_the_target_was_last_seen_at_the_border():
+    for after_exit, expect in ((False, None), (True, 3)):
+        sm = TargetStateMachine(settings(model_after_exit=after_exit, exit_margin=0.02))
+        t0 = lose_target(sm, last_x=2.0)                  # its last box touches the left border
+        assert scored(sm, 9, 100.0, [0.99] * 6, t0) == expect
+    assert sm.state == REIDENTIFIED
+    sm = TargetStateMachine(settings())
+    t0 = lose_target(sm, last_x=2.0)
+    scored(sm, 9, 100.0, [0.99] * 6, t0)
+    assert sm.rejected == {"left_view": 6}
+
+
+def test_the_ledger_counts_per_track_starts_over_with_a_new_target_and_stays_bounded():
+    ts = TargetSettings(track_min_frames=2, track_high_share=0.5)
+    led = ScoreLedger(ts, cap=3)
+    led.add({1: 0.9, 2: 0.1})
+    led.add({1: 0.1, 2: 0.1})
+    assert led.counts(1) == (2, 1) and led.consistent(1) and not led.consistent(2)
+    for i in range(3, 8):
+        led.add({i: 0.9})
+    assert led.counts(1) == (0, 0) and len(led._n) == 3      # the least recently scored went first
+    sm = TargetStateMachine(settings())
+    lose_target(sm)
+    c = person(7, 320.0)
+    sm.step([c], IMG, True, t=0.8)
+    sm.apply_scores(sm.generation, {7: 0.99}, [c], t=0.8)
+    assert sm.ledger.counts(7) == (1, 1)
+    sm.select(7, [c])
+    assert sm.ledger.counts(7) == (0, 0)
