@@ -253,7 +253,7 @@ reid:
     min_positives: 3  # positive samples received (stored or merged) before the model may re-identify [source: ours]
     exclusion: true  # ids seen as non-target while the target was visible are never candidates [source: OCBP paper]
     max_excluded: 512  # exclusion list bound; the least recently seen ids go first (tracker ids are never reused) [source: ours]
-    lost_after_s: 0.4  # the target's own track may miss detections this long before the state is 'lost' (meanwhile 'tracking', not measured; no re-ID) [source: ours]
+    lost_after_s: 1.0  # the target's own track may miss detections this long before the state is 'lost' (meanwhile 'tracking', not measured; no re-ID) [source: ours (set on PETS09-S2L1: at 5 Hz on a 7 fps video most of the target's own-track gaps last 2-4 loop frames; a shorter grace flickers tracking/lost)]
     handover_s: 5.0  # this long after the target's track ended, a new track that is the only one not excluded inside the predicted gate (excluded tracks there clearly farther, no untracked detection there) is the target, without the model (0 = off) [source: ours]
     exit_margin: 0.02  # handover: no handover when the target was last seen within this fraction of the image size from a border (it may have walked out; a newcomer walks in there) [source: ours]
     handover_max_gate_m: 1.5  # handover: the predicted gate's radius grows no larger than this (m) [source: ours (set on PETS09-S2L1 with the demo tracker: 2.5 m handed the target to people crossing its path 1.6-1.9 m off)]

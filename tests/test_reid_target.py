@@ -873,3 +873,19 @@ def test_a_birth_while_the_targets_track_lived_is_linked_when_it_clearly_looks_l
                     boxes=np.stack([back.box, known.box]))
         assert sm.state == expect, (looks, calibration, sm.rejected)
         assert sm.links == (expect == REIDENTIFIED) and sm.handovers == 0
+
+
+def test_the_default_grace_bridges_the_target_tracks_usual_gaps_without_flicker():
+    """At 5 Hz on a 7 fps video the loop takes frames 0, 1, 2, 4, 5, 7, ...: three missed loop
+    frames leave the target's own track unseen 0.71 s. With the default grace the state
+    stays 'tracking' (not measured) through such a gap and back; after a longer absence it is lost."""
+    sm = TargetStateMachine(ReIDSettings(target=TargetSettings(handover_s=0.0, link_s=0.0)))
+    a = box_track(1, 100.0, 0)
+    sm.select(1, [a])
+    states = []
+    for f, seen in ((0, 1), (1, 1), (2, 1), (4, 0), (5, 0), (7, 0), (8, 1), (9, 0), (11, 0), (12, 0), (14, 0),
+                    (15, 0), (16, 0)):
+        sm.step([a] if seen else [], IMG, False, t=f / 7.0)
+        states.append(sm.state)
+    assert states[:9] == [TRACKING] * 9
+    assert states[-1] == LOST and TRACKING in states[9:]

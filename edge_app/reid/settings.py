@@ -104,8 +104,10 @@ class TargetSettings:
                             "candidates", source=OCBP)
     max_excluded: int = param(512, "exclusion list bound; the least recently seen ids go first (tracker ids "
                               "are never reused)", min=1, source=OURS)
-    lost_after_s: float = param(0.4, "the target's own track may miss detections this long before the state "
-                                "is 'lost' (meanwhile 'tracking', not measured; no re-ID)", min=0.0, source=OURS)
+    lost_after_s: float = param(1.0, "the target's own track may miss detections this long before the state "
+                                "is 'lost' (meanwhile 'tracking', not measured; no re-ID)", min=0.0,
+                                source="ours (set on PETS09-S2L1: at 5 Hz on a 7 fps video most of the target's "
+                                "own-track gaps last 2-4 loop frames; a shorter grace flickers tracking/lost)")
     handover_s: float = param(5.0, "this long after the target's track ended, a new track that is the only "
                               "one not excluded inside the predicted gate (excluded tracks there clearly "
                               "farther, no untracked detection there) is the target, without the model "
