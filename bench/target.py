@@ -51,6 +51,9 @@ CONFIGS = [
     ("no-centring", "chosen, calibration on raw descriptors", {"target": {"centred": False}}),
     ("confirm-1", "chosen, one frame confirmation of model re-ID", {"target": {"confirm_frames": 1}}),
     ("no-grace", "chosen, lost at the first missed detection", {"target": {"lost_after_s": 0.0}}),
+    ("grace-0.4", "chosen, lost after 0.4 s of missed detections (not 1.0)", {"target": {"lost_after_s": 0.4}}),
+    ("no-overrule", "chosen, a new track's appearance never overrules the tracker (a birth while the tracker kept "
+     "the target's track) nor a hidden competitor", {"target": {"appearance_overrule": False}}),
     ("handover-frames-1", "chosen, a handover on one frame (not 2)", {"target": {"handover_frames": 1}}),
     ("handover-3s", "chosen, handover window 3 s (not 5)", {"target": {"handover_s": 3.0}}),
     ("no-clearance", "chosen, any excluded track in the gate blocks a handover (the earlier rule)",

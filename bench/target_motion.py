@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 DATA = ROOT.parent / "shared" / "data" / "mot15"
 PROFILE = ROOT / "config" / "profiles" / "vtest-demo.yaml"
 RESULTS = ROOT / "bench" / "results"
+NOTES = RESULTS / "target_motion-notes.md"   # hand-written, appended to target_motion.md
 VIDEO_SEQS = {"PETS09-S2L1": Path.home() / ".cache" / "edge_app" / "data" / "vtest.avi",
               "TUD-Campus": DATA / "TUD-Campus" / "TUD-Campus.mp4"}
 DET_SEQS = ["ADL-Rundle-6", "ETH-Bahnhof", "ETH-Sunnyday", "KITTI-13", "KITTI-17", "TUD-Stadtmitte", "Venice-2"]
@@ -118,6 +119,9 @@ def replay_motion(tracked: list, gt: dict, pid: int, cfg) -> tuple:
                       "rejected": dict(m.rejected), "handovers": m.handovers, "links": m.links}
 
 
+_TRACKED: dict = {}
+
+
 def run_sequence(seq: str, cfg, min_frames: int) -> dict:
     from edge_app.eval.target_seq import identities, read_seqinfo, read_visible_gt, score_identity, summarise
 
@@ -125,8 +129,10 @@ def run_sequence(seq: str, cfg, min_frames: int) -> dict:
     video = seq in VIDEO_SEQS
     if not video:   # no descriptors: no appearance guard
         cfg = replace(cfg, reid=replace(cfg.reid, target=replace(cfg.reid.target, calibration=False)))
-    perceived = perceived_video(seq, cfg) if video else perceived_det(seq, cfg)
-    tracked = track_all(perceived, cfg, info.fps, VIDEO_SEQS.get(seq))
+    if seq not in _TRACKED:   # the tracks do not depend on the target settings: once per sequence
+        perceived = perceived_video(seq, cfg) if video else perceived_det(seq, cfg)
+        _TRACKED[seq] = (perceived, track_all(perceived, cfg, info.fps, VIDEO_SEQS.get(seq)))
+    perceived, tracked = _TRACKED[seq]
     gt = read_visible_gt(DATA / seq)
     loop = {p["frame"] + 1 for p in perceived}
     gt_loop = {f: v for f, v in gt.items() if f in loop}
@@ -163,12 +169,18 @@ CONFIGS = [
     ("no-gate-cap", "the gate grows without its 1.5 m cap", {"handover_max_gate_m": 100.0}),
     ("gate-1.5mps", "gate growing at 1.5 m/s (not 1)", {"handover_speed_error_mps": 1.5}),
     ("no-heading", "no heading check on the gate handover", {"handover_heading_error_mps": 100.0}),
+    ("no-overrule", "a new track's appearance never overrules the tracker (a birth while the tracker kept the "
+     "target's track waits for its max age; link: neither candidate nor blocker) nor a hidden competitor",
+     {"appearance_overrule": False}),
+    ("grace-0.4", "lost after 0.4 s of missed detections (not 1.0)", {"lost_after_s": 0.4}),
+    ("min-sightings-1", "motion re-ID also of a target seen in one frame only", {"motion_min_sightings": 1}),
 ]
 
 
 def table(results: list) -> str:
     seqs = list(dict.fromkeys(r["sequence"] for _, _, rows in results for r in rows))
-    lines = ["| config | " + " | ".join(seqs) + " | total wrong / correct |", "|---|" + "---|" * (len(seqs) + 1)]
+    lines = ["| config | " + " | ".join(seqs) + " | total wrong / correct | flickers / lost spells |",
+             "|---|" + "---|" * (len(seqs) + 2)]
     f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
     for name, _, rows in results:
         by = {r["sequence"]: r for r in rows}
@@ -176,7 +188,9 @@ def table(results: list) -> str:
                  f"{by[s]['correct_reidentifications']})" if s in by else "-" for s in seqs]
         w = sum(r["wrong_reidentifications"] for r in rows)
         c = sum(r["correct_reidentifications"] for r in rows)
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {w} / {c} |")
+        fl = sum(r.get("flickers", 0) for r in rows)
+        sp = sum(r.get("lost_spells", 0) for r in rows)
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {w} / {c} | {fl} / {sp} |")
     return "\n".join(lines)
 
 
@@ -192,8 +206,11 @@ def write_md(path: Path, results: list, min_frames: int) -> None:
         "(the appearance guard on); the others: the shipped det.txt, no images, so motion only (calibration "
         "off) and the demo tracker without descriptors (its cascade on 1 - IoU). ETH-*, KITTI-* are filmed "
         "from a moving platform: image-plane motion there is not the walkers' own. The motion settings were "
-        "set on PETS09-S2L1 (in-sample); the det.txt sequences played no part in choosing them.\n\n"
-        + what + "\n\n" + table(results) + "\n")
+        "set on PETS09-S2L1 (in-sample); the det.txt sequences played no part in choosing them. Without "
+        "descriptors the appearance overrule (`appearance_overrule`) never applies: on det.txt the tracker's "
+        "refusal and a hidden competitor always block. Last column: spells of state `lost` after a target, and "
+        "of them those that end with a target again within 1 s (the flicker), over all sequences.\n\n"
+        + what + "\n\n" + table(results) + "\n" + (("\n" + NOTES.read_text()) if NOTES.is_file() else ""))
 
 
 def _value(v: str):

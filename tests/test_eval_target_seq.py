@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from edge_app.eval.target_seq import (FrameOutcome, identities, loop_frames, read_seqinfo, read_visible_gt,
-                                      score_identity, summarise)
+from edge_app.eval.target_seq import (FrameOutcome, identities, loop_frames, lost_spells, read_seqinfo,
+                                      read_visible_gt, score_identity, summarise)
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mot15"
 PETS, TUD = DATA / "PETS09-S2L1", DATA / "TUD-Campus"
@@ -68,8 +68,17 @@ def test_scoring_counts_wrong_reids_false_targets_and_reacquisition():
     assert fig["wrong_reidentifications"] == 1 and fig["correct_reidentifications"] == 1
     assert fig["false_target_frames"] == 6                                   # frames 6-11 (0-based)
     assert fig["returns"] == [{"t": 2.4, "frame": 13, "absent_s": 1.6, "reacquired_s": 0.4}]
+    assert (fig["lost_spells"], fig["flickers"]) == (2, 2)                   # lost at 5 and 13, back next frame
     s = summarise([fig])
     assert s["wrong_reidentifications"] == 1 and s["median_reacquire_s"] == 0.4
+    assert (s["lost_spells"], s["flickers"]) == (2, 2)
+
+
+def test_a_lost_spell_is_a_flicker_only_when_a_target_is_back_within_the_window():
+    st = ["tracking", "lost", "tracking", "lost", "lost", "lost", "lost", "lost", "lost", "reidentified", "lost"]
+    out = [_o(f, s, None, {}) for f, s in enumerate(st)]               # 0.2 s per frame
+    assert lost_spells(out) == (3, 1)               # 1-2: back after 0.2 s; 3-9: 1.2 s; 10: never back
+    assert lost_spells(out, flicker_s=1.2) == (3, 2)
 
 
 @pytest.mark.shared_data("mot15")

@@ -822,8 +822,10 @@ def test_a_new_track_on_the_path_while_the_trackers_track_lives_is_handed_over_o
     (handover_close_margin), and not when it looks like the known person."""
     desc = _people()
     kw = dict(handover_s=5.0, handover_frames=1, plausibility=False, handover_close_margin=0.1)
-    for looks, calibration, expect in ((0, True, REIDENTIFIED), (1, True, LOST), (0, False, LOST)):
-        sm = TargetStateMachine(levers(calibration=calibration, **kw), track_lifetime_s=3.0)
+    for looks, calibration, overrule, expect in ((0, True, True, REIDENTIFIED), (1, True, True, LOST),
+                                                 (0, False, True, LOST), (0, True, False, LOST)):
+        sm = TargetStateMachine(levers(calibration=calibration, appearance_overrule=overrule, **kw),
+                                track_lifetime_s=3.0)
         known = _walk_then_lose_seen(sm, desc)
         new = box_track(9, 300.0, 0)                                 # on the prediction at t = 2 s
         sm.step([new, known], IMG, False, t=2.0, descriptors=np.stack([desc(looks), desc(1)]),
@@ -840,8 +842,8 @@ def test_a_known_person_hidden_near_the_birth_does_not_block_a_new_track_that_cl
     handover_close_margin; when it looks like the hidden person it is not handed over."""
     desc = _people(6)
     kw = dict(calibration=True, handover_s=5.0, handover_frames=1, plausibility=False, handover_close_margin=0.1)
-    for looks, expect in ((0, REIDENTIFIED), (1, LOST)):
-        sm = TargetStateMachine(levers(**kw))
+    for looks, overrule, expect in ((0, True, REIDENTIFIED), (1, True, LOST), (0, False, LOST)):
+        sm = TargetStateMachine(levers(appearance_overrule=overrule, **kw))
         _walk_then_lose_seen(sm, desc)
         new = box_track(9, 300.0, 0)
         sm.step([new], IMG, False, t=2.0, descriptors=np.stack([desc(looks)]), boxes=np.stack([new.box]))
@@ -856,9 +858,10 @@ def test_a_birth_while_the_targets_track_lived_is_linked_when_it_clearly_looks_l
     own: without descriptors the link refuses it (the tracker's word); with them it links it
     when it is clearly nearer the target's gallery than the known person's."""
     desc = _people(7)
-    for looks, calibration, expect in ((0, True, REIDENTIFIED), (1, True, LOST), (0, False, LOST)):
-        sm = TargetStateMachine(levers(calibration=calibration, handover_s=5.0, link_s=5.0, handover_frames=1,
-                                       plausibility=False), track_lifetime_s=3.0)
+    for looks, calibration, overrule, expect in ((0, True, True, REIDENTIFIED), (1, True, True, LOST),
+                                                 (0, False, True, LOST), (0, True, False, LOST)):
+        sm = TargetStateMachine(levers(calibration=calibration, appearance_overrule=overrule, handover_s=5.0,
+                                       link_s=5.0, handover_frames=1, plausibility=False), track_lifetime_s=3.0)
         known = None
         for j in range(6):
             a = box_track(1, 100.0 + 20.0 * j, 0)

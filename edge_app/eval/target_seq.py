@@ -174,6 +174,22 @@ def _note_reid(reids: list, o, who, pid: int) -> None:
         reids[-1].update(picked=who, correct=who == pid, judged_frame=o.frame + 1)
 
 
+def lost_spells(outcomes: list, flicker_s: float = 1.0) -> tuple:
+    """``(spells, flickers)``: spells of state ``lost`` that follow a frame with a target
+    (tracking / reidentified), and of them those that end with a target again within
+    ``flicker_s`` of their start (the state flickering while the target's track coasts)."""
+    spells = flickers = 0
+    start, prev = None, None
+    for o in outcomes:
+        if o.state == "lost" and prev in ("tracking", "reidentified"):
+            spells, start = spells + 1, o.t
+        elif o.state in ("tracking", "reidentified") and prev == "lost" and start is not None:
+            flickers += o.t - start <= flicker_s + 1e-9
+            start = None
+        prev = o.state
+    return spells, flickers
+
+
 def score_identity(pid: int, outcomes: list, gt: dict, success_px: float = 50.0,
                    absence_s: float = 1.0, start_frame: int = 1) -> dict:
     """Figures of one identity's run from its selection (gt frame ``start_frame``) on.
@@ -187,7 +203,8 @@ def score_identity(pid: int, outcomes: list, gt: dict, success_px: float = 50.0,
     picked (``judged_frame``), and nobody if it never does. False-target frames: a
     target box is reported while the person is not visible. A return: the person visible
     again after at least ``absence_s`` unseen; re-acquired at the first success after it.
-    ``losses``: why each detected-but-missed frame was missed (:func:`loss_cause`)."""
+    ``losses``: why each detected-but-missed frame was missed (:func:`loss_cause`);
+    ``lost_spells`` / ``flickers``: :func:`lost_spells` (the flicker: back within ``absence_s``)."""
     visible = detected = hits = hits_detected = false_frames = 0
     losses = dict.fromkeys(LOSS_CAUSES, 0)
     reids, timeline = [], []
@@ -220,13 +237,14 @@ def score_identity(pid: int, outcomes: list, gt: dict, success_px: float = 50.0,
         timeline.append([o.frame + 1, int(truth is not None), int(det_seen), o.state,
                          None if o.score is None else round(o.score, 4), who, int(bool(hit))])
     correct = sum(r["correct"] for r in reids)
+    spells, flickers = lost_spells([o for o in outcomes if o.frame + 1 >= start_frame], absence_s)
     return {
         "id": pid, "visible_frames": visible, "detected_frames": detected,
         "success_rate": hits / visible if visible else None,
         "reid_success_rate": hits_detected / detected if detected else None,
         "reidentifications": reids, "correct_reidentifications": correct,
         "wrong_reidentifications": len(reids) - correct, "false_target_frames": false_frames,
-        "losses": losses,
+        "losses": losses, "lost_spells": spells, "flickers": flickers,
         "returns": returns, "timeline_columns": ["gt_frame", "visible", "detected", "state", "score",
                                                  "reported_gt_id", "hit"],
         "timeline": timeline,
@@ -248,6 +266,8 @@ def summarise(per_id: list) -> dict:
         "correct_reidentifications": sum(p["correct_reidentifications"] for p in per_id),
         "false_target_frames": sum(p["false_target_frames"] for p in per_id),
         "losses": {k: sum(p.get("losses", {}).get(k, 0) for p in per_id) for k in LOSS_CAUSES},
+        "lost_spells": sum(p.get("lost_spells", 0) for p in per_id),
+        "flickers": sum(p.get("flickers", 0) for p in per_id),
         "returns": sum(len(p["returns"]) for p in per_id), "returns_never_reacquired": never,
         "median_reacquire_s": float(np.median(reacq)) if reacq else None,
         "min_reid_success_rate_100": min((p["reid_success_rate"] for p in per_id

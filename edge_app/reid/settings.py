@@ -158,6 +158,11 @@ class TargetSettings:
                           "sighting (gate_margin_m + max_speed_mps * gap), with no other birth there and no other "
                           "hidden person who could be there, is the target (0 = off)", min=0.0,
                           source="ours (as handover_s, counted from the track's end)")
+    appearance_overrule: bool = param(True, "with calibration, a new track whose descriptor is nearer the target's "
+                                      "gallery than anyone else's by handover_close_margin overrules the tracker "
+                                      "(a track born while the tracker kept the target's own: gate handover and "
+                                      "link) and a hidden competitor (gate handover); false: those always block",
+                                      source=OURS)
     motion_min_sightings: int = param(2, "gate handover and tracklet link: only for a target seen in at least this "
                                       "many frames (one sighting has no velocity: the gate predicts it standing, "
                                       "and a track that flashed once at a border may be anyone)", min=1,

@@ -270,8 +270,9 @@ class TargetStateMachine:
         if len(self.evidence.history) < ts.motion_min_sightings:
             self._reject("handover_seen_once")    # no velocity to predict with
             return False
+        overrule = ts.calibration and ts.appearance_overrule
         alive = t - self.last_seen_t < self.track_lifetime_s
-        if alive and not ts.calibration:
+        if alive and not overrule:
             self._reject("handover_track_alive")  # the tracker did not give the target's track to it
             return False
         if self.evidence.left_view(image_shape, ts.exit_margin):
@@ -283,7 +284,8 @@ class TargetStateMachine:
                 self._handover_streak = {}
             return False
         m = self.evidence.appearance_margin(vis[tid], descriptors) if ts.calibration else None
-        looks = m is not None and m >= ts.handover_close_margin   # nearer the target than anyone seen, clearly
+        close = m is not None and m >= ts.handover_close_margin   # clearly nearer the target than anyone seen
+        looks = overrule and close
         heading = self.evidence.heading_error(vis[tid], self._frame_dt)
         why = None
         if not looks and self.linker.competitor(tid, self._own, self.track_lifetime_s + max(ts.link_s, ts.handover_s)):
@@ -292,8 +294,10 @@ class TargetStateMachine:
             why = "handover_heading"            # it walks another way than the target did
         elif ts.calibration and (m is None or m < ts.handover_margin):
             why = "handover_appearance"
-        elif (crowded or alive) and not looks:  # alive: the tracker kept the target's track and did not match it
-            why = "handover_ambiguous" if crowded else "handover_track_alive"
+        elif crowded and not close:
+            why = "handover_ambiguous"
+        elif alive and not looks:               # the tracker kept the target's track and did not match it
+            why = "handover_track_alive"
         if why is not None:
             self._reject(why)
             self._handover_streak = {}
@@ -319,7 +323,7 @@ class TargetStateMachine:
         the one new track born within the target's reach, with nobody else who could be it,
         is the target after ``handover_frames`` frames in a row (and, with calibration, its
         appearance not nearer anyone else seen by more than ``-handover_margin``). With
-        calibration, tracks born while the tracker still kept the target's track count too,
+        calibration and ``appearance_overrule``, tracks born while the tracker still kept the target's track count too,
         from the loss on (candidates and blockers), and such a one is linked only when its
         appearance is nearer the target's gallery than anyone else's by ``handover_close_margin``
         (it overrules the tracker, which did not match it to the target's track)."""
@@ -329,7 +333,7 @@ class TargetStateMachine:
             return False
         gap = t - self.last_seen_t
         # with the appearance guard, births while the target's own track lived count too (below)
-        alive_s = 0.0 if ts.calibration else self.track_lifetime_s
+        alive_s = 0.0 if ts.calibration and ts.appearance_overrule else self.track_lifetime_s
         if gap < alive_s or gap > self.track_lifetime_s + ts.link_s:
             return False
         if self.evidence.left_view(image_shape, ts.exit_margin):
