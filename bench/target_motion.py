@@ -213,6 +213,18 @@ def write_md(path: Path, results: list, min_frames: int) -> None:
         + what + "\n\n" + table(results) + "\n" + (("\n" + NOTES.read_text()) if NOTES.is_file() else ""))
 
 
+KEEP = ("id", "visible_frames", "detected_frames", "reid_success_rate", "wrong_reidentifications",
+        "correct_reidentifications", "reidentifications", "losses", "lost_spells", "flickers", "handovers", "links")
+
+
+def _slim(row: dict, per_identity: bool) -> dict:
+    """A sequence's figures; per identity (``KEEP``) only where asked (the json stays small),
+    else just the re-identifications."""
+    ids = [{k: p[k] for k in KEEP if k in p} if per_identity else {"id": p["id"], "reidentifications":
+           p["reidentifications"]} for p in row["per_identity"]]
+    return {**row, "per_identity": [p for p in ids if per_identity or p["reidentifications"]]}
+
+
 def _value(v: str):
     try:
         return json.loads(v)
@@ -242,7 +254,8 @@ def main() -> int:
             results.append((name, what, rows))
             print(table(results[-1:]).splitlines()[-1], flush=True)
         (RESULTS / "target_motion.json").write_text(json.dumps(
-            [{"name": n, "what": w, "rows": rows} for n, w, rows in results], indent=1, default=float) + "\n")
+            [{"name": n, "what": w, "rows": [_slim(r, n == "chosen") for r in rows]} for n, w, rows in results],
+            indent=1, default=float) + "\n")
         write_md(RESULTS / "target_motion.md", results, a.min_frames)
         print(table(results))
         return 0
