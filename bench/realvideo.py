@@ -21,7 +21,9 @@ keypoints, descriptors and each frame's detect and embed time. Stage 2 feeds tho
 detections to our four trackers (configured by the setting's profile, e.g. the demo's tracking
 section; the library defaults for 640 and 960), to SORT's reference code
 (``bench/.ref/sort.py``, see bench/tracking.py) and to boxmot's ByteTrack, OC-SORT and
-BoT-SORT (re-ID and camera-motion compensation off, ``frame_rate`` = the sequence's), and
+BoT-SORT (re-ID and camera-motion compensation off, ``frame_rate`` = the sequence's); where the
+profile sets a box convention (``tracking.box_*``), ours apply it inside the tracker and the
+peers are fed the same corrected boxes (the raw detections' figures stay the detector's); and
 scores tracks (motmetrics + TrackEval, gt as the devkit reads it) and raw detections
 (``eval.detection``). Per frame the loop's work is counted as detect + embed + track (decode,
 groups and target are left out): ``over_budget`` = frames where it exceeds 200 ms (5 Hz).
@@ -34,6 +36,7 @@ torch.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -179,6 +182,7 @@ def track_stage(settings: dict, seqs: list) -> None:
     import tracking as tb   # bench/tracking.py: the tracker wrappers
     from edge_app.eval.detection import detection_figures_many
     from edge_app.eval.mot import score_sequences, scored_sequence
+    from edge_app.tracking.boxes import BoxConvention
     from edge_app.tracking.mot_io import read_gt
 
     out = {}
@@ -197,7 +201,10 @@ def track_stage(settings: dict, seqs: list) -> None:
             det_in.append((seq, gt, {d.frame_index: (d.boxes, d.scores) for d in frames}))
             rate, shape = tb.seq_info(seq)
             # ours with the setting's profile (its tracking section: the demo's tracker settings)
-            factories, _ = tb.tracker_factories(rate, settings=load_cfg(settings[name]).tracking)
+            tracking = load_cfg(settings[name]).tracking
+            factories, _ = tb.tracker_factories(rate, settings=tracking)
+            # ours track in the profile's box convention (tracking.box_*); the peers get those boxes too
+            convention = BoxConvention(tracking.box_centre, tracking.box_keypoint_conf, tracking.box_width_scale)
             image = np.zeros(shape, np.uint8)
             rows = {k: [] for k in factories}
             upd = {k: [] for k in factories}
@@ -205,9 +212,11 @@ def track_stage(settings: dict, seqs: list) -> None:
             video = VideoFrames(video_of(seq, "~/.cache/edge_app"))
             for det in frames:
                 bgr = video.read(det.frame_index - 1)        # gt frame k = video frame k - 1
+                peer_det = dataclasses.replace(det, boxes=convention.apply(det.boxes, det.keypoints).astype(
+                    np.float32)) if convention.changes_boxes else det
                 for k, t in trackers.items():
                     t0 = time.perf_counter()
-                    res = our_step(t, det, bgr) if k in tb.OURS else t.step(det, image)
+                    res = our_step(t, det, bgr) if k in tb.OURS else t.step(peer_det, image)
                     upd[k].append((time.perf_counter() - t0) * 1e3)
                     rows[k] += [(det.frame_index, i, b, s) for i, b, s in res]
             video.close()

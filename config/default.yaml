@@ -94,6 +94,9 @@ embedder:
 tracking:
   tracker: appearance  # which tracker runs
   min_box_px: 0.001  # a box narrower or shorter than this is invalid (rejected or dropped) [source: chosen here (zero/negative size)]
+  box_centre: box  # horizontal centre of the boxes the tracker tracks and reports: box (the detector's), or keypoints (the mean x of the person's keypoints scoring at least box_keypoint_conf; the width is kept). An annotation-convention correction for scoring against MOT15 gt, whose boxes sit about the body where the detector's follow the limbs; descriptors are still cut from the detector's boxes (README 'Person tracking') [source: ours]
+  box_keypoint_conf: 0.5  # box_centre keypoints: keypoints at or above this confidence count [source: ours (as tracking.positions.keypoint_conf_threshold)]
+  box_width_scale: 1.0  # width of the tracked and reported boxes x this, about their centre: an annotation-convention correction (YOLO11n-pose's person boxes are wider than MOT15's); 1: the detector's width [source: ours]
   # SORT (Bewley et al. 2016)
   sort:
     max_age: 1  # frames a track coasts unmatched before deletion [source: SORT paper]

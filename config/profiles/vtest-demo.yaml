@@ -22,6 +22,12 @@ export:
   models_dir: models/vtest-demo
 tracking:
   tracker: appearance
+  # Tracks in MOT15's annotation convention (the demo is scored against PETS09-S2L1's gt; the robot
+  # profiles keep the detector's boxes): centred on the mean x of the confident keypoints (no value
+  # fitted) and 0.944 of the detector's width, the median width ratio fitted on TUD-Campus gt, so
+  # held out for PETS09-S2L1 (README 'Person tracking'). Descriptors still come from the detector's boxes.
+  box_centre: keypoints
+  box_width_scale: 0.944
   appearance:
     # max_cosine_distance, max_age_s, report_coasting_s and colour_weight chosen on PETS09-S2L1
     # with this profile's detections (in-sample there), checked on TUD-Campus with the same

@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Optional, Protocol, runtime_checkable
 
 from edge_app.tracking.appearance import AppearanceTracker
+from edge_app.tracking.boxes import BoxConvention
 from edge_app.tracking.bytetrack import ByteTracker
 from edge_app.tracking.depth_sort import DepthSortTracker
 from edge_app.tracking.settings import TrackingSettings
@@ -38,7 +39,9 @@ def make_tracker(settings: Optional[TrackingSettings] = None) -> Tracker:
     except KeyError:
         raise ValueError(f"tracking.tracker: unknown tracker {settings.tracker!r} "
                          f"(known: {', '.join(TRACKERS)})") from None
-    return cls(getattr(settings, section), min_box_px=settings.min_box_px)
+    tracker = cls(getattr(settings, section), min_box_px=settings.min_box_px)
+    tracker.box_convention = BoxConvention(settings.box_centre, settings.box_keypoint_conf, settings.box_width_scale)
+    return tracker
 
 
 __all__ = ["Tracker", "make_tracker", "TRACKERS", "InvalidDetectionsError", "sanitize_detections",

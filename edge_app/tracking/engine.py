@@ -16,7 +16,8 @@ Every cost matrix is tracks x detections. ``ASSIGN_THEN_GATE`` is SORT's (the le
 cost over all pairs, then pairs not ``feasible`` dropped); ``COST_LIMITED`` is DeepSORT's
 and ByteTrack's (pairs above ``max_cost`` or not ``feasible`` never used).
 
-One frame, in this order: validate; clock; predict (motion, then ages; diverged states
+One frame, in this order: validate; clock; the boxes in ``box_convention`` (``tracking.box_*``:
+what the tracker tracks and reports; the detections passed on are not changed); predict (motion, then ages; diverged states
 dropped); the stages; correct the matched tracks and mark them; confirmation of every
 track; deletion (``time_since_update > max_age_frames``, and a tentative track that missed
 when ``drop_tentative_on_miss``); birth of the detections ``_birth_rows`` picks; ids for
@@ -34,6 +35,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from edge_app.tracking.assignment import EMPTY_MATCHES, assign_then_gate, linear_assignment
+from edge_app.tracking.boxes import BoxConvention
 from edge_app.tracking.frame_clock import FrameClock
 from edge_app.tracking.track_store import TrackRecord, TrackState, TrackStore, make_track
 from edge_app.tracking.validation import validate_detections
@@ -107,6 +109,7 @@ class TrackerEngine(abc.ABC):
 
     def __init__(self, frame_period_s: float, min_box_px: float = 1e-3):
         self.min_box_px = min_box_px
+        self.box_convention = BoxConvention()   # make_tracker sets tracking.box_* here
         self._clock = FrameClock(frame_period_s)
         self.reset()
 
@@ -175,7 +178,11 @@ class TrackerEngine(abc.ABC):
         validate_detections(detections, self.min_box_px)
         dt = self._clock.period(frame)
         self._frame_count += 1
-        ctx = self._context(detections, np.asarray(detections.boxes, dtype=np.float64), dt)
+        boxes = np.asarray(detections.boxes, dtype=np.float64)
+        if self.box_convention.changes_boxes and len(boxes):
+            # tracked and reported in the configured convention; the detections stay the detector's
+            boxes = self.box_convention.apply(boxes, detections.keypoints)
+        ctx = self._context(detections, boxes, dt)
         self._advance(ctx)
         st = self._store
         pairs, unmatched = cascade(self._stages(ctx), len(st), len(ctx.boxes)) if len(st) \

@@ -198,6 +198,18 @@ class TrackingSettings:
                          choices=["sort", "bytetrack", "depth_sort", "appearance"])
     min_box_px: float = param(1e-3, "a box narrower or shorter than this is invalid (rejected or dropped)",
                               min=0.0, source="chosen here (zero/negative size)")
+    box_centre: str = param("box", "horizontal centre of the boxes the tracker tracks and reports: box (the "
+                            "detector's), or keypoints (the mean x of the person's keypoints scoring at least "
+                            "box_keypoint_conf; the width is kept). An annotation-convention correction for "
+                            "scoring against MOT15 gt, whose boxes sit about the body where the detector's "
+                            "follow the limbs; descriptors are still cut from the detector's boxes (README "
+                            "'Person tracking')", choices=["box", "keypoints"], source="ours")
+    box_keypoint_conf: float = param(0.5, "box_centre keypoints: keypoints at or above this confidence count",
+                                     min=0.0, max=1.0,
+                                     source="ours (as tracking.positions.keypoint_conf_threshold)")
+    box_width_scale: float = param(1.0, "width of the tracked and reported boxes x this, about their centre: an "
+                                   "annotation-convention correction (YOLO11n-pose's person boxes are wider than "
+                                   "MOT15's); 1: the detector's width", min=0.1, max=2.0, source="ours")
     sort: SortSettings = section(SortSettings, "SORT (Bewley et al. 2016)")
     bytetrack: ByteTrackSettings = section(ByteTrackSettings, "ByteTrack (Zhang et al. 2022)")
     depth_sort: DepthSortSettings = section(DepthSortSettings, "depth-aware SORT (OCBP ReID)")
