@@ -355,7 +355,12 @@ def report_stage() -> None:
              f"{track['meta']['boxmot']} · Ultralytics {ul['version'] if ul else 'not run'} · load during "
              f"tracking {track['meta']['load'][0]:.1f}. Every tracker of a setting is fed the same cached "
              "detections of our YOLO11n-pose (ONNX, CPU); Ultralytics runs its own torch model on the "
-             "video with the same weights and input size. Ground truth as the MOT devkit reads it.", ""]
+             "video with the same weights and input size. Ground truth as the MOT devkit reads it.", "",
+             "Each setting is tracked in its own run (`track --only`), a setting not re-run keeps its figures; "
+             "load during tracking per setting: " + ", ".join(
+                 f"{k} {v[0]:.1f}" for k, v in track["meta"].get("load_per_setting", {}).items()) + ". A "
+             "profile's box convention (`tracking.box_*`) moves every tracker's boxes, the peers' too; the raw "
+             "detections are scored as the detector gives them.", ""]
     goals = {}
     for name, s in track["settings"].items():
         lines += [f"## detector {name} (imgsz {s['imgsz']})", "",
