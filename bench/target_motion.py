@@ -80,8 +80,9 @@ def track_all(perceived: list, cfg, fps: float, video=None) -> list:
     images = _VideoImages(video) if video is not None and getattr(tracker, "reads_image", False) else None
     out = []
     for p in perceived:
-        det = Detections(np.asarray(p["boxes"], np.float32), np.asarray(p["scores"], np.float32), None, None,
-                         p["embeddings"], p["frame"])
+        kp = p.get("keypoints")   # the tracker's box convention (tracking.box_centre) reads them, as live
+        det = Detections(np.asarray(p["boxes"], np.float32), np.asarray(p["scores"], np.float32),
+                         None if kp is None else np.asarray(kp, np.float32), None, p["embeddings"], p["frame"])
         frame = Frame(index=p["frame"], t=p["frame"] / fps, bgr=None if images is None else images.get(p["frame"]))
         out.append((p["frame"], frame.t, tracker.update(det, frame), det.boxes, p["embeddings"], p["shape"]))
     if images is not None:
@@ -127,8 +128,9 @@ def run_sequence(seq: str, cfg, min_frames: int) -> dict:
 
     info = read_seqinfo(DATA / seq)
     video = seq in VIDEO_SEQS
-    if not video:   # no descriptors: no appearance guard
-        cfg = replace(cfg, reid=replace(cfg.reid, target=replace(cfg.reid.target, calibration=False)))
+    if not video:   # no descriptors: no appearance guard; det.txt boxes are MOT's convention already (no keypoints)
+        cfg = replace(cfg, reid=replace(cfg.reid, target=replace(cfg.reid.target, calibration=False)),
+                      tracking=replace(cfg.tracking, box_centre="box", box_width_scale=1.0))
     if seq not in _TRACKED:   # the tracks do not depend on the target settings: once per sequence
         perceived = perceived_video(seq, cfg) if video else perceived_det(seq, cfg)
         _TRACKED[seq] = (perceived, track_all(perceived, cfg, info.fps, VIDEO_SEQS.get(seq)))
