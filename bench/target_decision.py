@@ -6,7 +6,7 @@ candidate decision rules evaluated on those logs: the first frame each rule woul
 and whether that is the right person.
 
     python bench/target_decision.py --capture --jobs 2     # replay, log (minutes)
-    python bench/target_decision.py                        # rules over the logs (seconds)
+    python bench/target_decision.py --write                # rules over the logs (seconds)
 
 A first-firing look only: after a re-identification the live run goes on differently, so each
 rule kept is confirmed on the full replay (bench/target.py).
@@ -125,7 +125,15 @@ def evaluate(docs: list, rule, label: str) -> tuple:
         wrong += not ok
         notes.append(f"{d['seq'][:4]}{d['id']}@{r[0]}{'+' if ok else '-' + str(r[1])}")
     print(f"{label:60s} correct {right:2d} wrong {wrong:2d}  {' '.join(notes)}")
-    return right, wrong
+    return right, wrong, notes
+
+
+def no_exit(rule):
+    """``rule``, but nobody after the target was last seen at the image border."""
+    def wrapped(st, row):
+        acc = rule(st, row)   # the rule's own bookkeeping goes on
+        return None if row["left_view"] else acc
+    return wrapped
 
 
 # ---------------------------------------------------------------- rules
@@ -214,6 +222,7 @@ def main() -> int:
     ap.add_argument("--controls", action="store_true", help="with --capture: score the excluded people in view too")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--name", default="chosen")
+    ap.add_argument("--write", action="store_true", help="write bench/results/target_decision.md")
     ap.add_argument("--seqs", nargs="+", default=["PETS09-S2L1", "TUD-Campus"])
     a = ap.parse_args()
     if a.capture:
@@ -224,21 +233,41 @@ def main() -> int:
                 print(*r, flush=True)
         return 0
     docs = load(a.name)
-    evaluate(docs, streak(3, calib=0.7), "chosen: 3 in a row, calib 0.7")
-    evaluate(docs, streak(1, need_plaus=False), "ocbp: 1 frame > 0.8")
+    lines = [f"# Offline decision rules on the logged evidence (bench/target_decision.py, logs `{a.name}`)", "",
+             "First model re-identification each rule would make per identity (PETS09-S2L1 and TUD-Campus, "
+             f"{len(docs)} identities; TUD-Campus never scores a candidate): correct / wrong and where "
+             "(`PETS<gt>@<frame>+` right, `-<gt picked>` wrong, 0 = nobody). `exit`: no model re-ID after the "
+             "target was last seen at the image border. Set on PETS09-S2L1: in-sample. The logs in this file are "
+             "the chosen replay on main cebd819, before these rules (the model then re-identified nobody, so each "
+             "identity's whole absence is logged); after a first re-identification a live run goes on differently "
+             "(bench/target.md has the full replays).", "",
+             "| rule | correct | wrong | firings |", "|---|---|---|---|"]
+
+    def row(rule, label):
+        r, w, notes = evaluate(docs, rule, label)
+        lines.append(f"| {label} | {r} | {w} | {' '.join(notes)} |")
+
+    row(streak(3, calib=0.7), "previous chosen: 3 in a row > 0.8, plausible, calib 0.7")
+    row(streak(1, need_plaus=False), "ocbp: 1 frame > 0.8")
     for k in (3, 6, 12):
-        evaluate(docs, streak(k), f"{k} in a row > 0.8, plausible")
-    for th in (5, 10, 20, 40, 80):
-        evaluate(docs, sprt(th), f"sprt log-odds sum >= {th}, plausible")
-    for th in (10, 20, 40):
-        evaluate(docs, sprt(th, floor=-20), f"sprt >= {th} floor -20")
-    for th in (10, 20, 40):
-        for mo in (0.5, 0.9):
-            evaluate(docs, sprt(th, margin_other=mo), f"sprt >= {th}, score margin over others >= {mo}")
-    for k in (3, 6, 10, 15, 20):
-        for q in (1.0, 0.9):
-            for u in (False, True):
-                evaluate(docs, consistent(k, q, unique=u), f"track: >= {k} scored, share {q} high{', unique' if u else ''}")
+        row(streak(k), f"{k} in a row > 0.8, plausible")
+    for th in (10, 40):
+        row(sprt(th), f"sum of log-odds of the track's scores >= {th}, plausible")
+    for th in (10, 40):
+        row(sprt(th, margin_other=0.9), f"log-odds >= {th}, score over every other candidate's by 0.9")
+    for k in (6, 10, 20):
+        for u in (False, True):
+            row(consistent(k, 0.9, unique=u), f"track >= {k} scored, share 0.9 high{', unique above 0.8' if u else ''}")
+    for k in (1, 3, 6):
+        row(no_exit(streak(k)), f"exit + {k} in a row, plausible")
+        row(no_exit(streak(k, calib=0.0)), f"exit + {k} in a row, plausible, calib 0")
+    for k in (3, 6, 10, 15):
+        for q in (1.0, 0.9, 0.8):
+            row(no_exit(consistent(k, q)), f"exit + track >= {k} scored, share {q}")
+    for m in (-0.3, 0.0, 0.2):
+        row(no_exit(consistent(10, 0.9, calib=m)), f"exit + track >= 10, share 0.9, calib {m} (chosen: 0)")
+    if a.write:
+        (ROOT / "bench" / "results" / "target_decision.md").write_text("\n".join(lines) + "\n")
     return 0
 
 
