@@ -157,3 +157,22 @@ def test_score_run_scores_a_finished_runs_records(shared_data, tmp_path, capsys)
     path.write_text("not json\n")
     assert main(["eval", "mot", "--seq", str(seq), "--frames-jsonl", str(path)]) == 2
     assert "frames.jsonl:1: not a frames.jsonl record" in capsys.readouterr().err
+
+
+def test_frames_jsonl_with_runs_appended_reads_the_last_run(tmp_path, caplog):
+    """`edge-app run --force` appends to frames.jsonl: a rerun of 3 frames after a run of 5 must
+    be read as those 3 frames alone, not with the first run's frames 3 and 4."""
+    from edge_app.eval.io import read_frames_jsonl
+
+    path = tmp_path / "frames.jsonl"
+    first = [{"frame": k, "persons": [{"id": 1}]} for k in range(5)]
+    second = [{"frame": k, "persons": [{"id": 2}]} for k in range(3)]
+    path.write_text("".join(json.dumps(r) + "\n" for r in first + second))
+    with caplog.at_level("WARNING"):
+        recs = read_frames_jsonl(str(path))
+    assert sorted(recs) == [0, 1, 2]
+    assert all(r["persons"][0]["id"] == 2 for r in recs.values())
+    assert "holds 2 runs" in caplog.text and "from line 6" in caplog.text
+    path.write_text("".join(json.dumps(r) + "\n" for r in first))   # one run: every frame, no warning
+    caplog.clear()
+    assert sorted(read_frames_jsonl(str(path))) == list(range(5)) and "runs" not in caplog.text

@@ -6,6 +6,7 @@ maker, the scorers and the benches agree on them.
 from __future__ import annotations
 
 import json
+import logging
 import os
 from typing import Optional
 
@@ -13,6 +14,8 @@ import numpy as np
 
 SCENE_FILE, RECORDING, VIDEO = "scene.json", "scene.mcap", "video.mp4"
 GT_PERSONS, GT_GROUPS, GT_TARGET = "gt/persons.txt", "gt/groups.json", "gt/target.txt"
+
+log = logging.getLogger(__name__)
 
 
 def read_scene_json(scene_dir: str) -> dict:
@@ -57,15 +60,27 @@ def read_gt_target(scene_dir: str) -> dict[int, Optional[np.ndarray]]:
 
 
 def read_frames_jsonl(path: str) -> dict[int, dict]:
-    """frame index -> record of frames.jsonl (errors name the line)."""
-    out = {}
+    """frame index -> record of the last run in frames.jsonl (errors name the line).
+
+    A run into a folder that already holds results appends to its frames.jsonl (nothing
+    recorded is dropped), so one file may hold several runs, each counting frames from 0: a
+    frame index that does not increase starts a new run. Only the last run is returned (a
+    shorter rerun must not be scored with an earlier run's later frames), with a warning."""
+    out: dict[int, dict] = {}
+    runs, run_line, last = 1, 1, None
     with open(path) as fh:
         for no, line in enumerate(fh, 1):
             if not line.strip():
                 continue
             try:
                 rec = json.loads(line)
-                out[int(rec["frame"])] = rec
-            except (ValueError, KeyError) as e:
+                k = int(rec["frame"])
+            except (ValueError, KeyError, TypeError) as e:
                 raise ValueError(f"{path}:{no}: not a frames.jsonl record ({e})") from None
+            if last is not None and k <= last:
+                out, runs, run_line = {}, runs + 1, no
+            last = k
+            out[k] = rec
+    if runs > 1:
+        log.warning("%s holds %d runs one after another: the last one (from line %d) is read", path, runs, run_line)
     return out
