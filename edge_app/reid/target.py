@@ -283,21 +283,7 @@ class TargetStateMachine:
             if crowded is not None:               # the checks failed (not just an empty gate)
                 self._handover_streak = {}
             return False
-        m = self.evidence.appearance_margin(vis[tid], descriptors) if ts.calibration else None
-        close = m is not None and m >= ts.handover_close_margin   # clearly nearer the target than anyone seen
-        looks = overrule and close
-        heading = self.evidence.heading_error(vis[tid], self._frame_dt)
-        why = None
-        if not looks and self.linker.competitor(tid, self._own, self.track_lifetime_s + max(ts.link_s, ts.handover_s)):
-            why = "handover_competitor"         # someone else hidden near its birth could be the new track
-        elif heading is not None and heading > ts.handover_heading_error_mps:
-            why = "handover_heading"            # it walks another way than the target did
-        elif ts.calibration and (m is None or m < ts.handover_margin):
-            why = "handover_appearance"
-        elif crowded and not close:
-            why = "handover_ambiguous"
-        elif alive and not looks:               # the tracker kept the target's track and did not match it
-            why = "handover_track_alive"
+        why = self._handover_objection(tid, vis[tid], descriptors, crowded, alive, overrule)
         if why is not None:
             self._reject(why)
             self._handover_streak = {}
@@ -309,6 +295,26 @@ class TargetStateMachine:
         self._switch(tid)
         self.handovers += 1
         return True
+
+    def _handover_objection(self, tid: int, cand, descriptors, crowded, alive: bool, overrule: bool) -> Optional[str]:
+        """Why the gate's one candidate ``cand`` (track ``tid``) is not handed the target now
+        (None: no objection); the rules of :meth:`_handover`'s doc after the gate itself."""
+        ts = self.settings.target
+        m = self.evidence.appearance_margin(cand, descriptors) if ts.calibration else None
+        close = m is not None and m >= ts.handover_close_margin   # clearly nearer the target than anyone seen
+        looks = overrule and close
+        heading = self.evidence.heading_error(cand, self._frame_dt)
+        if not looks and self.linker.competitor(tid, self._own, self.track_lifetime_s + max(ts.link_s, ts.handover_s)):
+            return "handover_competitor"        # someone else hidden near its birth could be the new track
+        if heading is not None and heading > ts.handover_heading_error_mps:
+            return "handover_heading"           # it walks another way than the target did
+        if ts.calibration and (m is None or m < ts.handover_margin):
+            return "handover_appearance"
+        if crowded and not close:
+            return "handover_ambiguous"
+        if alive and not looks:                 # the tracker kept the target's track and did not match it
+            return "handover_track_alive"
+        return None
 
     def _switch(self, tid: int) -> None:
         """A motion re-identification (no model score)."""
