@@ -5,6 +5,11 @@ levers, and one timeline PNG per identity.
     python bench/target.py                       # chosen settings + ablation + timelines
     python bench/target.py --only chosen         # one configuration
     python bench/target.py --jobs 2
+    python bench/target.py --table --jobs 2      # the ablation (TABLE) as one table from one run
+
+`--table` runs TABLE's rows afresh (nothing merged from earlier runs) and writes the
+commit, whether the tree was dirty (refused unless --allow-dirty), the load average and
+the seconds per row into target.json's "_run" and target.md; every row carries its run.
 
 Perception (detector at the profile's 960, descriptors, feature maps) is computed once
 per sequence into .cache/target-eval/ and replayed per identity (edge_app.runtime.
@@ -74,6 +79,11 @@ CONFIGS = [
     ("ocbp-delta-sim-0.3", "ocbp, memory delta_sim 0.3", {"target": OFF, "memory": {"delta_sim": 0.3}}),
     ("ocbp-delta-sim-0.9", "ocbp, memory delta_sim 0.9", {"target": OFF, "memory": {"delta_sim": 0.9}}),
 ]
+# the ablation as one table (issue 15 item 5): OCBP's memory on/off for chosen and ocbp, delta_sim <= 0.5 and
+# the default 0.75, then each lever of chosen off
+TABLE = ["chosen", "ocbp", "no-pseudo", "ocbp-no-pseudo", "delta-sim-0.5", "ocbp-delta-sim-0.5", "delta-sim-0.3",
+         "ocbp-delta-sim-0.3", "model-after-exit", "no-track-evidence", "no-calibration", "no-overrule", "no-handover",
+         "no-link", "no-exit-rule", "no-plausibility", "no-centring", "confirm-1", "no-grace"]
 KEYS = ("mean_success_rate", "mean_reid_success_rate", "wrong_reidentifications", "correct_reidentifications",
         "false_target_frames", "median_reacquire_s", "min_reid_success_rate_100", "returns",
         "returns_never_reacquired")
@@ -94,6 +104,24 @@ def eligible(seq: str) -> list:
     return identities(read_visible_gt(SEQS[seq][0]), [], 50)
 
 
+_SHARED: dict = {}   # seq -> (perception, tracks), set before the pool forks (the workers inherit it)
+
+
+def prepare(seq: str) -> None:
+    """Perception (cached on disk) and the tracker's tracks of ``seq``, once for every identity and
+    configuration: the tracks do not depend on the target settings (target_replay.track_sequence)."""
+    from edge_app.eval.target_seq import loop_frames, read_seqinfo
+    from edge_app.runtime.target_eval import default_video, perceive_sequence
+    from edge_app.runtime.target_replay import track_sequence
+
+    info = read_seqinfo(SEQS[seq][0])
+    cfg = _cfg({})
+    video = SEQS[seq][1] or default_video(SEQS[seq][0])
+    perceived = perceive_sequence(cfg, video, loop_frames(info.length, info.fps, cfg.runtime.rate_hz),
+                                  ROOT / ".cache" / "target-eval")
+    _SHARED[seq] = (perceived, track_sequence(perceived, info.fps, cfg, video))
+
+
 def run_one(args) -> tuple:
     """One identity of one configuration (the pool runs identities side by side)."""
     name, seq, pid, overrides = args
@@ -101,7 +129,12 @@ def run_one(args) -> tuple:
 
     seq_dir, video = SEQS[seq]
     t0 = time.perf_counter()
-    fig = eval_target_seq(str(seq_dir), _cfg(overrides), None if video is None else str(video), ids=[pid])
+    cfg = _cfg(overrides)
+    if cfg.tracking != _cfg({}).tracking:
+        raise ValueError(f"{name}: changes the tracker; the shared tracks would not be its own")
+    perceived, tracked = _SHARED.get(seq, (None, None))
+    fig = eval_target_seq(str(seq_dir), cfg, None if video is None else str(video), ids=[pid],
+                          perceived=perceived, tracked=tracked, cache_dir=ROOT / ".cache" / "target-eval")
     p = fig["per_identity"][0]
     p["wall_s"] = round(time.perf_counter() - t0, 1)
     return name, seq, fig, p
@@ -173,16 +206,16 @@ def _losses(r: dict) -> str:
 
 
 def table(results: dict) -> str:
-    lines = ["| config | sequence | mean success | mean reid_success | wrong re-IDs | correct re-IDs | false-target "
+    lines = ["| config | main | sequence | mean success | mean reid_success | wrong re-IDs | correct re-IDs | false-target "
              "frames | median re-acq. (s) | min reid_success (>=100 frames) | missed frames: wrong track / coasting "
-             "/ no track / excluded / lost |", "|" + "---|" * 10]
+             "/ no track / excluded / lost |", "|" + "---|" * 11]
     f = lambda v: "-" if v is None else (f"{v:.3f}" if isinstance(v, float) else str(v))  # noqa: E731
-    for name, what, _ in CONFIGS:
+    for name in sorted(results, key=lambda n: TABLE.index(n) if n in TABLE else len(TABLE)):
         for seq in SEQS:
             r = results.get(name, {}).get(seq)
             if r is None:
                 continue
-            lines.append(f"| {name} | {seq} | {f(r['mean_success_rate'])} | {f(r['mean_reid_success_rate'])} | "
+            lines.append(f"| {name} | {r.get('run', {}).get('commit', '?')} | {seq} | {f(r['mean_success_rate'])} | {f(r['mean_reid_success_rate'])} | "
                          f"{r['wrong_reidentifications']} | {r['correct_reidentifications']} | "
                          f"{r['false_target_frames']} | {f(r['median_reacquire_s'])} | "
                          f"{f(r['min_reid_success_rate_100'])} | {_losses(r)} |")
@@ -203,10 +236,11 @@ def identity_table(results: dict, name: str = "chosen") -> str:
     return "\n".join(lines)
 
 
-def write_md(out: Path, results: dict) -> None:
+def write_md(out: Path, results: dict, run: dict | None = None) -> None:
     what = "\n".join(f"- `{n}`: {w}" for n, w, _ in CONFIGS if n in results)
     notes = RESULTS / "target-notes.md"
-    (out / "target.md").write_text("# Target re-ID on real video (bench/target.py)\n\n" + what + "\n\n"
+    head = "" if run is None else run_line(run) + "\n\n"
+    (out / "target.md").write_text("# Target re-ID on real video (bench/target.py)\n\n" + head + what + "\n\n"
                                    + table(results) + "\n\n## Per identity (`chosen`)\n\n" + identity_table(results)
                                    + "\n" + ("\n" + notes.read_text() if notes.is_file() else ""))
 
@@ -234,9 +268,29 @@ def report(out: Path, timelines: bool = False) -> int:
     return 0
 
 
+def git_state() -> dict:
+    """The checkout's commit, its subject, and whether tracked files differ from it."""
+    import subprocess
+
+    git = lambda *a: subprocess.run(["git", "-C", str(ROOT), *a], capture_output=True, text=True,  # noqa: E731
+                                    check=True).stdout.strip()
+    return {"commit": git("rev-parse", "--short", "HEAD"), "subject": git("log", "-1", "--format=%s")[:100],
+            "dirty": bool(git("status", "--porcelain", "--untracked-files=no"))}
+
+
+def run_line(run: dict) -> str:
+    rows = ", ".join(f"{n} {s}" for n, s in run.get("row_s", {}).items())
+    return (f"Run: commit {run['commit']}{' (DIRTY tree)' if run['dirty'] else ''} \"{run['subject']}\", "
+            f"{run['started']} - {run.get('finished', '?')} UTC, --jobs {run['jobs']}, load average (1 min) "
+            f"{run['load'][0]:.1f} - {run['load'][1]:.1f}; seconds per row (sum of its identities' wall time, "
+            f"not a timing): {rows}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--only", nargs="+", help="configuration names")
+    ap.add_argument("--only", nargs="+", help="configuration names (merged into target.json)")
+    ap.add_argument("--table", action="store_true", help="TABLE's rows afresh, one run, nothing merged")
+    ap.add_argument("--allow-dirty", action="store_true", help="run on a tree that differs from its commit (warns)")
     ap.add_argument("--jobs", type=int, default=4)
     ap.add_argument("--out", default=str(RESULTS))
     ap.add_argument("--seqs", nargs="+", default=list(SEQS), choices=list(SEQS))
@@ -246,35 +300,46 @@ def main() -> int:
     a = ap.parse_args()
     if a.report:
         return report(Path(a.out), a.timelines)
-    names = a.only or [c[0] for c in CONFIGS]
-    overrides = {c[0]: c[2] for c in CONFIGS}
-    for seq in a.seqs:   # perception once per sequence, before the pool (each worker then reads the cache)
-        from edge_app.runtime.target_eval import perceive_sequence, default_video
-        from edge_app.eval.target_seq import loop_frames, read_seqinfo
+    import multiprocessing as mp
+    import os
 
-        info = read_seqinfo(SEQS[seq][0])
-        cfg = _cfg({})
-        perceive_sequence(cfg, SEQS[seq][1] or default_video(SEQS[seq][0]),
-                          loop_frames(info.length, info.fps, cfg.runtime.rate_hz))
-    jobs = [(n, s, pid, overrides[n]) for n in names for s in a.seqs for pid in eligible(s)]
+    run = git_state()
+    if run["dirty"]:
+        if not a.allow_dirty:
+            sys.exit(f"{ROOT}: tracked files differ from {run['commit']}; commit, or --allow-dirty")
+        print(f"warning: dirty tree at {run['commit']}: the figures are not that commit's", file=sys.stderr)
+    loads = [os.getloadavg()[0]]
+    run.update(started=time.strftime("%Y-%m-%d %H:%M", time.gmtime()), jobs=a.jobs)
+    names = a.only or (TABLE if a.table else [c[0] for c in CONFIGS])
+    overrides = {c[0]: c[2] for c in CONFIGS}
+    for seq in a.seqs:   # perception and tracks once per sequence, before the pool forks
+        prepare(seq)
+    jobs = sorted(((n, s, pid, overrides[n]) for n in names for s in a.seqs for pid in eligible(s)),
+                  key=lambda j: (names.index(j[0]), j[1] != "PETS09-S2L1", j[2]))   # long identities first
     out = Path(a.out)
     path = out / "target.json"
-    results = json.loads(path.read_text()) if path.is_file() else {}
+    results = {} if a.table or not path.is_file() else json.loads(path.read_text())
+    results.pop("_run", None)
     done: dict = {}
     evidence: dict = {}
-    with ProcessPoolExecutor(a.jobs) as ex:
+    cache = ROOT / ".cache" / "target-eval"
+    row_s: dict = {}
+    with ProcessPoolExecutor(a.jobs, mp_context=mp.get_context("fork")) as ex:
         for fut in as_completed([ex.submit(run_one, j) for j in jobs]):
             name, seq, fig, p = fut.result()
+            loads.append(os.getloadavg()[0])
+            row_s[name] = round(row_s.get(name, 0.0) + p["wall_s"])
             ev = p.pop("evidence", [])
             evidence[(name, seq, p["id"])] = ev
-            cache = ROOT / ".cache" / "target-eval"
             (cache / f"evidence-{name}-{seq}-{p['id']}.json").write_text(json.dumps(ev, default=float))
             (cache / f"result-{name}-{seq}-{p['id']}.json").write_text(json.dumps([fig, p], default=float))
             done.setdefault((name, seq), []).append((fig, p))
             if len(done[(name, seq)]) < len(eligible(seq)):
                 continue
             fig = merge(done[(name, seq)])
-            print(f"{name} {seq}: " + ", ".join(f"{k} {fig[k]}" for k in KEYS), flush=True)
+            fig["run"] = {"commit": run["commit"], "dirty": run["dirty"], "started": run["started"]}
+            print(f"{time.strftime('%H:%M:%S')} {name} {seq} ({row_s[name]} s, load {loads[-1]:.1f}): "
+                  + ", ".join(f"{k} {fig[k]}" for k in KEYS), flush=True)
             if name == "chosen":
                 for q in fig["per_identity"]:
                     timeline_png(seq, q, out / "target-timelines" / f"{seq}-id{q['id']:02d}.png",
@@ -282,8 +347,10 @@ def main() -> int:
             for q in fig["per_identity"]:
                 q.pop("timeline", None)
             results.setdefault(name, {})[seq] = fig
-            path.write_text(json.dumps(results, indent=1) + "\n")
-    write_md(out, results)
+            run.update(finished=time.strftime("%Y-%m-%d %H:%M", time.gmtime()), load=[min(loads), max(loads)],
+                       row_s=row_s)
+            path.write_text(json.dumps({"_run": run, **results} if a.table else results, indent=1) + "\n")
+            write_md(out, results, run if a.table else None)
     print(table(results))
     return 0
 

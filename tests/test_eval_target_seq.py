@@ -199,3 +199,32 @@ def test_a_reidentification_onto_a_partly_hidden_box_is_judged_by_the_person_its
         == [(3, 1, True, 4)]
     wrong = out[:3] + [_o(3, "reidentified", 9, {9: b, 8: a})]   # the track then sits on person 2
     assert score_identity(1, wrong, gt)["wrong_reidentifications"] == 1
+
+
+def test_a_replay_on_the_sequences_tracks_run_once_gives_what_the_tracker_inside_it_gives():
+    """bench/target.py tracks a sequence once for every identity and setting: the tracks do
+    not depend on the target, so each identity's outcomes must be those of its own tracker
+    run; a track list of another length is refused."""
+    from edge_app.config import load_config
+    from edge_app.runtime.target_replay import replay_identity, track_sequence
+
+    a, b = [100, 100, 150, 250], [400, 100, 450, 250]
+    gt, people = {}, {}
+    for f in range(40):
+        dx = 4 * f
+        boxes = {1: [a[0] + dx, a[1], a[2] + dx, a[3]], 2: [b[0] - dx, b[1], b[2] - dx, b[3]]}
+        gt[f + 1] = {k: np.array(v, float) for k, v in boxes.items()}
+        people[f] = [(k, boxes[k]) for k in (1, 2) if not (k == 1 and 15 <= f < 22)]   # gt 1 hidden 7 frames
+    rng = np.random.default_rng(1)
+    emb = {k: (v := rng.normal(size=16)) / np.linalg.norm(v) for k in (1, 2)}
+    cfg = load_config(None, {"tracking": {"tracker": "appearance"}})
+    perceived = _perceived(40, people, emb)
+    tracked = track_sequence(perceived, 5.0, cfg)
+    for pid in (1, 2):
+        own, extra = replay_identity(perceived, gt, pid, 5.0, cfg)
+        given, extra2 = replay_identity(perceived, gt, pid, 5.0, cfg, tracked=tracked)
+        assert [(o.state, o.target_id, sorted(o.tracks)) for o in own] == \
+            [(o.state, o.target_id, sorted(o.tracks)) for o in given]
+        assert any(o.target_id is not None for o in own) and extra == extra2
+    with pytest.raises(ValueError, match="tracked has 39 frames"):
+        replay_identity(perceived, gt, 1, 5.0, cfg, tracked=tracked[:-1])

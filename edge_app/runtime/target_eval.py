@@ -107,8 +107,9 @@ def _load(path: Path) -> list:
 
 def eval_target_seq(seq_dir: str, cfg, video: Optional[str] = None, ids: Optional[list] = None,
                     min_frames: int = 50, perceived: Optional[list] = None,
-                    cache_dir: str | Path = CACHE_DIR) -> dict:
-    """The per-identity protocol (module doc); returns the JSON figures."""
+                    cache_dir: str | Path = CACHE_DIR, tracked: Optional[list] = None) -> dict:
+    """The per-identity protocol (module doc); returns the JSON figures. ``tracked``: the
+    tracks of ``perceived`` (``target_replay.track_sequence``) when the caller has them."""
     from edge_app.runtime.target_replay import replay_identity
 
     seq = Path(seq_dir)
@@ -128,7 +129,7 @@ def eval_target_seq(seq_dir: str, cfg, video: Optional[str] = None, ids: Optiona
         chosen = sorted(ids)
     per_id = []
     for pid in chosen:
-        outcomes, extra = replay_identity(perceived, gt, pid, info.fps, cfg, video=vpath)
+        outcomes, extra = replay_identity(perceived, gt, pid, info.fps, cfg, video=vpath, tracked=tracked)
         start = extra["selected_gt_frame"]
         fig = score_identity(pid, outcomes, gt, cfg.eval.target_success_px,
                              start_frame=start if start is not None else 1)  # never selected: all misses

@@ -49,28 +49,51 @@ class _VideoImages:
         self.cap.release()
 
 
-def replay_identity(perceived: list, gt: dict, pid: int, fps: float, cfg, video=None) -> tuple:
+def track_sequence(perceived: list, fps: float, cfg, video=None) -> list:
+    """The tracker's reported tracks per loop frame. They do not depend on the target (the
+    tracker never reads the target stage), so one run serves every identity and every
+    target setting of a sequence: :func:`replay_identity`'s ``tracked``."""
+    from edge_app.tracking import make_tracker
+
+    tracker = make_tracker(cfg.tracking)
+    images = _VideoImages(video) if video is not None and getattr(tracker, "reads_image", False) else None
+    out = []
+    for p in perceived:
+        bgr = np.zeros(tuple(p["shape"]), np.uint8) if images is None else images.get(p["frame"])
+        out.append(list(tracker.update(_detections(p), Frame(index=p["frame"], t=p["frame"] / fps, bgr=bgr))))
+    if images is not None:
+        images.close()
+    return out
+
+
+def replay_identity(perceived: list, gt: dict, pid: int, fps: float, cfg, video=None,
+                    tracked: list | None = None) -> tuple:
     """``(outcomes, extra)``: a :class:`FrameOutcome` per loop frame, and the selection
     frame / track id plus the target stage's counters. ``video``: the sequence's video, read
-    only when the tracker reads the image (the appearance tracker's colour part)."""
+    only when the tracker reads the image (the appearance tracker's colour part).
+    ``tracked``: :func:`track_sequence`'s output for these frames and this tracker setting
+    (else the tracker runs here)."""
     from edge_app.runtime.reid_workers import TargetReID
     from edge_app.tracking import make_tracker
 
     if cfg.reid.selection.mode != "none":   # the protocol selects the person (a profile may pick one at start)
         cfg = replace(cfg, reid=replace(cfg.reid, selection=replace(cfg.reid.selection, mode="none")))
-    tracker = make_tracker(cfg.tracking)
-    images = _VideoImages(video) if video is not None and getattr(tracker, "reads_image", False) else None
+    if tracked is not None and len(tracked) != len(perceived):
+        raise ValueError(f"tracked has {len(tracked)} frames, the perception {len(perceived)}")
+    tracker = make_tracker(cfg.tracking) if tracked is None else None
+    reads = tracker is not None and getattr(tracker, "reads_image", False)
+    images = _VideoImages(video) if video is not None and reads else None
     reid = TargetReID(cfg, embedder=None, start=False)
     outcomes, selected, who, owners = [], None, {}, {}
     prev_reids = 0
     blank = None
-    for p in perceived:
+    for k, p in enumerate(perceived):
         shape = tuple(p["shape"])
         if blank is None or blank.shape != shape:
             blank = np.zeros(shape, np.uint8)  # the stage reads the image shape only (maps are given)
         frame = Frame(index=p["frame"], t=p["frame"] / fps, bgr=blank if images is None else images.get(p["frame"]))
         det = _detections(p)
-        tracks = tracker.update(det, frame)
+        tracks = tracker.update(det, frame) if tracked is None else tracked[k]
         g = gt.get(p["frame"] + 1, {})
         for tid, gid in match_boxes({t.id: np.asarray(t.box, np.float64) for t in tracks}, g).items():
             who[(frame.t, tid)] = gid
