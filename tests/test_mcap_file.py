@@ -30,10 +30,15 @@ class Recorder:
         self.ch = self.w.register_channel("/n", "json", 0)
         return self.w
 
-    def add(self, n, then_fail=False):
+    def add(self, n, then_fail=False, always_fail=False):
+        """``then_fail``: the disk fills while this add writes (once, as a real disk does);
+        ``always_fail``: an add that fails every time it runs."""
+        failing = [then_fail]
+
         def add():
             self.w.add_message(self.ch, log_time=n, publish_time=n, sequence=n, data=b"%d" % n)
-            if then_fail:
+            if failing[0] or always_fail:
+                failing[0] = False
                 raise OSError(errno.ENOSPC, "No space left on device")
         self.file.write(add)
 
@@ -71,6 +76,7 @@ def test_failure_cuts_to_the_last_chunk_then_a_retry_starts_a_new_file(tmp_path)
     assert rec.file.failed is None and rec.file.resumed == 1
     assert rec.file.cut_files == [str(tmp_path / "results.cut1.mcap")]
     assert numbers(tmp_path / "results.cut1.mcap") == [0, 1, 2]
+    assert numbers(path) == [3, 4] and rec.file.carried == 2   # the chunk that failed goes first
     rec.add(6)
     with pytest.raises(OSError):
         rec.add(7, then_fail=True)                       # full again: a second cut, the first kept
@@ -78,11 +84,38 @@ def test_failure_cuts_to_the_last_chunk_then_a_retry_starts_a_new_file(tmp_path)
     rec.add(8)
     rec.file.close()
     assert numbers(tmp_path / "results.cut1.mcap") == [0, 1, 2]
-    assert numbers(path) == [8]
-    # the second file had no message on disk when it failed: removed, not kept as cut2
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["results.cut1.mcap", "results.mcap"]
+    assert numbers(tmp_path / "results.cut2.mcap") == [3, 4]
+    assert numbers(path) == [6, 7, 8]                    # only 5 (refused while full) is lost
     s = rec.file.stats()
     assert s["failures"] == 2 and s["resumed"] == 2 and s["failed"] is None and "No space" in s["last_failure"]
+    assert s["carried"] == 4
+
+
+def test_the_unwritten_chunk_survives_retries_on_a_still_full_disk(tmp_path):
+    path = tmp_path / "raw.mcap"
+    rec = Recorder(path)
+    rec.add(0)
+    rec.file.flush()
+    rec.add(1)
+    rec.add(2)
+    flush = rec.w.flush
+
+    def full():
+        raise OSError(errno.ENOSPC, "No space left on device")
+    rec.w.flush = full
+    with pytest.raises(OSError):
+        rec.file.flush()                                  # the chunk with 1 and 2 is not written
+    assert numbers(path) == [0]
+    rec.start_fails = True
+    for _ in range(2):
+        rec.file.flush()                                  # each retry fails at once: 1 and 2 still held
+    rec.start_fails = False
+    rec.file.flush()
+    rec.add(3)
+    rec.file.close()
+    assert flush is not rec.w.flush                       # a new writer took them
+    assert numbers(tmp_path / "raw.cut1.mcap") == [0] and numbers(path) == [1, 2, 3]
+    assert rec.file.carried == 2
 
 
 def test_a_retry_on_a_still_full_disk_leaves_no_empty_cut_files(tmp_path):
@@ -102,8 +135,25 @@ def test_a_retry_on_a_still_full_disk_leaves_no_empty_cut_files(tmp_path):
     rec.file.flush()
     rec.add(2)
     rec.file.close()
-    assert numbers(tmp_path / "raw.cut1.mcap") == [0] and numbers(path) == [2]
+    assert numbers(tmp_path / "raw.cut1.mcap") == [0] and numbers(path) == [1, 2]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["raw.cut1.mcap", "raw.mcap"]
+
+
+def test_an_add_that_always_fails_is_dropped_and_the_recording_goes_on(tmp_path):
+    from edge_app.sources.mcap_file import CARRY_TRIES
+
+    path = tmp_path / "results.mcap"
+    rec = Recorder(path)
+    rec.add(0)
+    rec.file.flush()
+    with pytest.raises(OSError):
+        rec.add(1, always_fail=True)
+    for _ in range(CARRY_TRIES + 1):
+        rec.file.flush()                     # each new file fails on the carried add, then it is dropped
+    assert rec.file.failed is None
+    rec.add(2)
+    rec.file.close()
+    assert numbers(path) == [2] and rec.file.carried == 0
 
 
 def test_a_rotation_without_room_for_the_summary_leaves_a_cut_file(tmp_path):
@@ -125,4 +175,4 @@ def test_a_rotation_without_room_for_the_summary_leaves_a_cut_file(tmp_path):
     rec.file.flush()                                 # retry (retry_s 0): kept, a new file
     rec.add(2)
     rec.file.close()
-    assert numbers(tmp_path / "results.cut1.mcap") == [0] and numbers(path) == [2]
+    assert numbers(tmp_path / "results.cut1.mcap") == [0] and numbers(path) == [1, 2]

@@ -6,8 +6,11 @@ writes it, so a crash loses at most what came after the last flush. A failed wri
 full, I/O error) cuts the file back to its last complete chunk, so it stays readable with
 a streaming reader up to there, and writing stops; every ``retry_s`` a later ``flush()``
 keeps that file as ``<stem>.cut<N><suffix>`` (N = 1, 2, ...: never overwritten; one that
-holds no message is removed) and starts the recording again under its own name. A file removed under the writer is started again
-at the next flush. ``rotate()`` finishes the file (summary and index) and keeps it as
+holds no message is removed) and starts the recording again under its own name. The
+messages added since the last flush (the chunk that could not be written) are kept in
+memory and written first into the new file, so a full disk loses only what arrives while
+it is full. A file removed under the writer is started again at the next flush, with the
+messages it had not written yet. ``rotate()`` finishes the file (summary and index) and keeps it as
 ``<name>.<N>`` (the next free N: never over an older one). A file already there when the
 writer starts (an earlier run, a crash) is kept the same way, never truncated.
 """
@@ -20,6 +23,8 @@ from pathlib import Path
 from typing import Callable, Optional
 
 log = logging.getLogger(__name__)
+
+CARRY_TRIES = 3     # new files that may fail while writing a failed file's last adds
 
 
 def next_numbered(path: Path) -> Path:
@@ -91,6 +96,10 @@ class McapFile:
         self.last_failure: Optional[str] = None
         self.failures = self.resumed = self.reopened = self.rotations = 0
         self.cut_files: list[str] = []      # files cut short by a failure, oldest first
+        self.carried = 0                    # adds written again into a new file after a failure
+        self._unflushed: list[Callable] = []   # adds since the last complete chunk on disk
+        self._carry: list[Callable] = []       # those of a failed file, for the next one
+        self._carry_tries = 0
         self._failed_at = 0.0
         self._fh = None
         self._open()
@@ -112,6 +121,7 @@ class McapFile:
         """Run ``add()`` (which adds messages to the writer); a failure cuts the file."""
         if self.failed:
             raise OSError(f"{self.path}: not writing until the next retry ({self.failed})")
+        self._unflushed.append(add)    # kept even when it fails: its messages went to the failed chunk
         try:
             add()
         except OSError as e:
@@ -129,16 +139,47 @@ class McapFile:
             return
         if self._removed():
             log.warning("%s: removed while writing; starting it again", self.path)
+            self._carry, self._unflushed = self._unflushed, []
             self._abandon()
             self._open()
             self.reopened += 1
+            self._write_carried()
             return
+        self._flush_chunk()
+
+    def _flush_chunk(self) -> None:
         try:
             self.writer.flush()
-            self._good = self._fh.tell()
         except OSError as e:
             self._fail(e)
             raise
+        self._good = self._fh.tell()
+        self._unflushed = []
+
+    def _write_carried(self) -> None:
+        """Write the messages a failed or removed file did not get, as one chunk."""
+        carry, self._carry = self._carry, []
+        if not carry:
+            return
+        self._carry_tries += 1
+        if self._carry_tries > CARRY_TRIES:    # an add that fails every time must not stop the recording
+            log.error("%s: %d unwritten adds failed %d times in new files; dropped", self.path,
+                      len(carry), CARRY_TRIES)
+            self._carry_tries = 0
+            return
+        self._unflushed = list(carry)      # a failure on the way keeps all of them for the next try
+        try:
+            for add in carry:
+                add()
+        except OSError as e:
+            self._fail(e)
+            return
+        try:
+            self._flush_chunk()
+        except OSError:
+            return
+        self.carried += len(carry)
+        self._carry_tries = 0
 
     def rotate(self) -> None:
         """Finish this file, keep it as ``<name>.<N>`` (the next free N), start anew."""
@@ -147,6 +188,7 @@ class McapFile:
         except OSError as e:
             self._fail(e)     # no room for the summary: the file stays cut at its last chunk
             raise
+        self._unflushed = []
         self._fh.close()
         os.rename(self.path, next_numbered(self.path))
         self._open()
@@ -155,6 +197,9 @@ class McapFile:
     def close(self) -> None:
         """Finish the file (summary and index); a failed one stays cut at its last chunk."""
         if self.failed:
+            if self._carry:
+                log.error("%s: closed while failing (%s); %d adds since its last chunk were not written",
+                          self.path, self.failed, len(self._carry))
             return
         try:
             self.writer.finish()
@@ -166,7 +211,7 @@ class McapFile:
     def stats(self) -> dict:
         return {"failed": self.failed, "last_failure": self.last_failure, "failures": self.failures,
                 "resumed": self.resumed, "reopened": self.reopened, "rotations": self.rotations,
-                "cut_files": list(self.cut_files)}
+                "cut_files": list(self.cut_files), "carried": self.carried}
 
     def _resume(self) -> None:
         try:
@@ -184,8 +229,9 @@ class McapFile:
         except OSError:
             return          # still full: _open recorded the failure, the next retry is due later
         self.resumed += 1
-        log.warning("%s: writing again (the part before the failure is %s)", self.path,
-                    self.cut_files[-1] if self.cut_files else "empty")
+        log.warning("%s: writing again (the part before the failure is %s; %d unwritten adds go first)",
+                    self.path, self.cut_files[-1] if self.cut_files else "empty", len(self._carry))
+        self._write_carried()
 
     def _cut_name(self) -> Path:
         n = 1
@@ -202,10 +248,11 @@ class McapFile:
     def _fail(self, e: BaseException) -> None:
         """Cut the file back to its last complete chunk and stop writing until a retry."""
         self.failed = self.last_failure = f"{type(e).__name__}: {e}"
+        self._carry, self._unflushed = self._carry + self._unflushed, []
         self.failures += 1
         self._failed_at = time.monotonic()
-        log.error("%s: write failed (%s); the file ends at its last flush, retrying in %.0f s",
-                  self.path, e, self.retry_s)
+        log.error("%s: write failed (%s); the file ends at its last flush, %d adds since then are kept "
+                  "for the next file, retrying in %.0f s", self.path, e, len(self._carry), self.retry_s)
         try:
             os.ftruncate(self._fh.fileno(), self._good)
         except OSError:
