@@ -115,7 +115,7 @@ def replay_motion(tracked: list, gt: dict, pid: int, cfg) -> tuple:
             frame=frame, t=t, state=m.state, target_id=m.target_id if m.state != LOST else None, score=m.score,
             tracks={tr.id: np.asarray(tr.box, np.float64) for tr in tracks},
             detections=[np.asarray(b, np.float64) for b in boxes], reidentified=reided,
-            measured=m.target_id in vis, excluded=frozenset(m.excluded)))
+            measured=m.target_id in vis and m.target_id != m.guard.suspect, excluded=frozenset(m.excluded)))
     return outcomes, {"selected_gt_frame": None if selected is None else selected[0],
                       "rejected": dict(m.rejected), "handovers": m.handovers, "links": m.links}
 

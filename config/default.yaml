@@ -281,6 +281,8 @@ reid:
     model_after_exit: false  # a model re-identification also after the target was last seen at the image border (exit_margin): people walking in there are strangers the model was never trained against [source: ours]
     centred: true  # calibration: remove the mean descriptor of everyone seen before the cosine [source: ours]
     gallery_size: 100  # calibration: descriptors kept of the target and of the others [source: ours]
+    link_margin: 0.1  # calibration of a tracklet link (a track born after the tracker dropped the target's): its descriptor must be at least this much nearer the target's gallery than anyone else's (a birth seconds later anywhere within walking reach needs clear appearance; 0.1 = handover_close_margin) [source: ours]
+    own_jump_ratio: 0.5  # the target's own track matched again after a missed frame is suspect (shown unmatched until it stands in the target's gate again) when another hidden track's predicted position is nearer the detection than this times the target's (the tracker's ID switch after a coast; 0: off) [source: ours]
   # 3-D target in the map frame
   transform:
     camera_translation: [0.0, 0.0, 1.2]  # camera optical centre in the robot base frame (m) [source: ours (a service robot's camera 1.2 m high)]

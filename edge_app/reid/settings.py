@@ -180,6 +180,15 @@ class TargetSettings:
                           source=OURS)
     gallery_size: int = param(100, "calibration: descriptors kept of the target and of the others",
                               min=1, source=OURS)
+    link_margin: float = param(0.1, "calibration of a tracklet link (a track born after the tracker dropped the "
+                               "target's): its descriptor must be at least this much nearer the target's gallery "
+                               "than anyone else's (a birth seconds later anywhere within walking reach needs "
+                               "clear appearance; 0.1 = handover_close_margin)", min=-2.0, max=2.0, source=OURS)
+    own_jump_ratio: float = param(0.5, "the target's own track matched again after a missed frame is suspect "
+                                  "(shown unmatched until it stands in the target's gate again) when another "
+                                  "hidden track's predicted position is nearer the detection than this times "
+                                  "the target's (the tracker's ID switch after a coast; 0: off)", min=0.0,
+                                  source=OURS)
 
 
 @dataclass

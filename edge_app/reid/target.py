@@ -24,6 +24,7 @@ import numpy as np
 
 from edge_app.reid.decision import ScoreLedger, model_objection
 from edge_app.reid.evidence import Evidence
+from edge_app.reid.own_track import OwnTrackGuard
 from edge_app.reid.settings import ReIDSettings
 from edge_app.reid.target_link import TrackLinker
 
@@ -92,6 +93,7 @@ class TargetStateMachine:
         self._link_streak: dict = {}               # linked track id -> frames in a row
         self.links = 0
         self.ledger = ScoreLedger(settings.target, settings.target.max_excluded)
+        self.guard = OwnTrackGuard(settings.target, settings.target.max_excluded)
         self._image_shape = None
 
     @property
@@ -128,6 +130,7 @@ class TargetStateMachine:
         self._own = set() if track_id is None else {track_id}
         self._link_streak = {}
         self.ledger = ScoreLedger(self.settings.target, self.settings.target.max_excluded)
+        self.guard = OwnTrackGuard(self.settings.target, self.settings.target.max_excluded)
         self.log.clear()
 
     def _auto_select(self, tracks, image_shape) -> None:
@@ -168,7 +171,7 @@ class TargetStateMachine:
             self.t = t
         if generation != self.generation or self.state != LOST:
             return
-        current = _visible(tracks)
+        current = _visible(self.guard.mask(tracks))
         if self.target_id in current:
             return
         ts = self.settings.target
@@ -220,7 +223,13 @@ class TargetStateMachine:
         plan = FramePlan(self.generation)
         if self.target_id is None:
             return plan
+        # the target's own track matched onto someone else hidden nearby is no sighting of the target
+        tracks = self.guard.screen(tracks, t, self._frame, self.target_id, self.evidence, self._own,
+                                   self.track_lifetime_s)
         vis = _visible(tracks)
+        if self.guard.jumped and self.state in (TRACKING, REIDENTIFIED):
+            self.state, self.score, self.streak = LOST, None, {}   # a loss, not a stranger followed
+            self._reject("own_track_jump")
         self._touch_excluded(tracks)
         self.linker.observe(vis, t, image_shape)
         if self.target_id in vis:
@@ -328,7 +337,7 @@ class TargetStateMachine:
         target's track (``track_lifetime_s`` after the last sighting) and for ``link_s`` more,
         the one new track born within the target's reach, with nobody else who could be it,
         is the target after ``handover_frames`` frames in a row (and, with calibration, its
-        appearance not nearer anyone else seen by more than ``-handover_margin``). With
+        appearance nearer the target's gallery than anyone else's by ``link_margin``). With
         calibration and ``appearance_overrule``, tracks born while the tracker still kept the target's track count too,
         from the loss on (candidates and blockers), and such a one is linked only when its
         appearance is nearer the target's gallery than anyone else's by ``handover_close_margin``
@@ -356,7 +365,7 @@ class TargetStateMachine:
             m = self.evidence.appearance_margin(vis[tid], descriptors)
             # born while the tracker kept the target's track and did not match it: clearly nearer the target
             early = self.linker.first[tid][0][0] - self.last_seen_t < self.track_lifetime_s
-            if m is None or m < (ts.handover_close_margin if early else ts.handover_margin):
+            if m is None or m < (ts.handover_close_margin if early else ts.link_margin):
                 self._reject("link_appearance")
                 self._link_streak = {}
                 return False

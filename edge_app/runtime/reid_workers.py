@@ -182,7 +182,8 @@ class TargetReID:
             by_id = {t.id: t for t in tracks}
             self._submit(plan, frame, by_id, feature_maps)
             target = by_id.get(m.target_id) if m.target_id is not None else None
-            measured = target is not None and target.det_index is not None
+            # a suspect own track (reid.own_track: matched onto someone else) is no measurement
+            measured = target is not None and target.det_index is not None and target.id != m.guard.suspect
             xyz_map = None
             if measured and target.xyz is not None and not pose_stale:
                 xyz_map = self.geometry.to_map(target.xyz, pose)
