@@ -42,7 +42,11 @@ def replay(tracked: list, gt: dict, pid: int, cfg) -> dict:
     from edge_app.reid.target import LOST, TargetStateMachine
     from edge_app.runtime.reid_workers import track_lifetime_s
 
-    m = TargetStateMachine(cfg.reid, track_lifetime_s(cfg.tracking))
+    from dataclasses import replace
+
+    # the protocol selects the person (the profile's own start-up selection off, as target_replay)
+    reid = replace(cfg.reid, selection=replace(cfg.reid.selection, mode="none"))
+    m = TargetStateMachine(reid, track_lifetime_s(cfg.tracking))
     owners, outcomes, selected, prev = {}, [], None, 0
     stranger = nobody = 0
     jumps = {"switch": 0, "false_alarm": 0, "unknown": 0}
@@ -63,7 +67,7 @@ def replay(tracked: list, gt: dict, pid: int, cfg) -> dict:
             jumps["unknown" if gid is None else ("false_alarm" if gid == pid else "switch")] += 1
         vis = {tr.id for tr in tracks if tr.det_index is not None}
         measured = m.target_id in vis and m.target_id != m.guard.suspect
-        if measured and m.state != LOST:
+        if measured and m.state != LOST and selected is not None:
             gid = who.get(m.target_id)
             stranger += int(gid is not None and gid != pid)
             nobody += int(gid is None)
