@@ -2,6 +2,8 @@
 
     python bench/own_track.py --motion          # motion-only replay, nine MOT15 sequences (fast)
     python bench/own_track.py --full --jobs 2   # the full pipeline (model) on PETS09-S2L1 and TUD-Campus
+    python bench/own_track.py --rematches       # every track's re-matches after a gap (the ratio's choice)
+    python bench/own_track.py --figure          # PETS09 gt 15's crops and descriptor figures
     python bench/own_track.py --report          # own_track.md from the json parts written so far
 
 Motion: the state machine with the model never ready on every identity of the nine sequences
@@ -84,29 +86,89 @@ def replay(tracked: list, gt: dict, pid: int, cfg) -> dict:
     return fig
 
 
-def motion(min_frames: int) -> list:
+RATIOS = (1.0, 0.75, 0.5)
+
+
+def _seq_cfg(seq: str, over: dict):
+    """The demo profile with ``over`` (reid.target), as bench/target_motion runs ``seq``: on det.txt no
+    descriptors (calibration off) and MOT's boxes already (no box convention)."""
     import bench.target_motion as tm
     from dataclasses import replace
 
-    from edge_app.eval.target_seq import identities, read_seqinfo, read_visible_gt, summarise
+    cfg = tm._cfg(over)
+    if seq in tm.VIDEO_SEQS:
+        return cfg
+    return replace(cfg, reid=replace(cfg.reid, target=replace(cfg.reid.target, calibration=False)),
+                   tracking=replace(cfg.tracking, box_centre="box", box_width_scale=1.0))
 
-    rows = []
-    tracked_of = {}
+
+def _tracked(seq: str) -> tuple:
+    """``(tracked, gt of the loop frames)`` of one sequence, as bench/target_motion replays it."""
+    import bench.target_motion as tm
+    from edge_app.eval.target_seq import read_seqinfo, read_visible_gt
+
+    cfg = _seq_cfg(seq, {})
+    info = read_seqinfo(tm.DATA / seq)
+    perceived = tm.perceived_video(seq, cfg) if seq in tm.VIDEO_SEQS else tm.perceived_det(seq, cfg)
+    loop = {p["frame"] + 1 for p in perceived}
+    gt = {f: v for f, v in read_visible_gt(tm.DATA / seq).items() if f in loop}
+    return tm.track_all(perceived, cfg, info.fps, tm.VIDEO_SEQS.get(seq)), gt
+
+
+def rematches() -> dict:
+    """Every re-match of every track after at least one missed loop frame, on all nine sequences:
+    the gt person before (its last matched frame) and after, and whether another track unmatched
+    then (seen within the tracker's max age) is predicted nearer than ratio x the track's own
+    prediction (the guard's rule, for every track rather than only the targets')."""
+    import collections
+
+    import bench.target_motion as tm
+    from edge_app.eval.target_seq import match_boxes
+    from edge_app.reid.evidence import _gate_distance, _ground
+    from edge_app.runtime.reid_workers import track_lifetime_s
+
+    counts = {r: collections.Counter() for r in RATIOS}
+    for seq in list(tm.VIDEO_SEQS) + tm.DET_SEQS:
+        tracked, gt = _tracked(seq)
+        cfg = _seq_cfg(seq, {})
+        ts, life = cfg.reid.target, track_lifetime_s(cfg.tracking)
+        seen, person, prev_t = {}, {}, None
+        for frame, t, tracks, boxes, desc, shape in tracked:
+            who = match_boxes({tr.id: np.asarray(tr.box, np.float64) for tr in tracks}, gt.get(frame + 1, {}))
+            vis = {tr.id: tr for tr in tracks if tr.det_index is not None}
+            for i, tr in vis.items():
+                rec = seen.get(i)
+                if rec and prev_t is not None and rec[-1][0] < prev_t - 1e-9:
+                    before, after = person.get(i), who.get(i)
+                    kind = "unknown" if before is None or after is None else ("same" if before == after else "switch")
+                    d_own = _gate_distance(list(rec), tr, t, ts.person_height_m)
+                    d_other = min((_gate_distance(list(r), tr, t, ts.person_height_m) for j, r in seen.items()
+                                   if j not in vis and t - r[-1][0] <= life + 1e-9), default=np.inf)
+                    for ratio in RATIOS:
+                        counts[ratio][(kind, bool(d_other < ratio * d_own))] += 1
+                rec = seen.setdefault(i, collections.deque(maxlen=64))
+                rec.append((t,) + _ground(tr, ts.person_height_m))
+                while len(rec) > 2 and t - rec[0][0] > ts.velocity_window_s + 1e-9:
+                    rec.popleft()
+                person[i] = who.get(i)
+            prev_t = t
+        print("rematches", seq, dict(counts[0.5]), flush=True)
+    return {str(r): {k: {"flagged": c[(k, True)], "of": c[(k, True)] + c[(k, False)]}
+                     for k in ("same", "switch", "unknown")} for r, c in counts.items()}
+
+
+def motion(min_frames: int) -> list:
+    import bench.target_motion as tm
+    from edge_app.eval.target_seq import identities, summarise
+
+    rows, tracked_of = [], {}
     for name, what, over in CONFIGS:
         row = {"name": name, "what": what, "sequences": {}}
         for seq in list(tm.VIDEO_SEQS) + tm.DET_SEQS:
-            cfg = tm._cfg(over)
-            info = read_seqinfo(tm.DATA / seq)
-            video = seq in tm.VIDEO_SEQS
-            if not video:
-                cfg = replace(cfg, reid=replace(cfg.reid, target=replace(cfg.reid.target, calibration=False)),
-                              tracking=replace(cfg.tracking, box_centre="box", box_width_scale=1.0))
-            if seq not in tracked_of:
-                perceived = tm.perceived_video(seq, cfg) if video else tm.perceived_det(seq, cfg)
-                tracked_of[seq] = (perceived, tm.track_all(perceived, cfg, info.fps, tm.VIDEO_SEQS.get(seq)))
-            perceived, tracked = tracked_of[seq]
-            loop = {p["frame"] + 1 for p in perceived}
-            gt = {f: v for f, v in read_visible_gt(tm.DATA / seq).items() if f in loop}
+            if seq not in tracked_of:   # the tracks do not depend on the target settings
+                tracked_of[seq] = _tracked(seq)
+            tracked, gt = tracked_of[seq]
+            cfg = _seq_cfg(seq, over)
             per = [replay(tracked, gt, pid, cfg) for pid in identities(gt, [], min_frames)]
             s = summarise(per)
             row["sequences"][seq] = {
@@ -123,11 +185,12 @@ def motion(min_frames: int) -> list:
     return rows
 
 
-def full(jobs: int) -> dict:
+def full(jobs: int, names: list, out: dict, save) -> dict:
+    """``out`` (config -> sequence -> figures) with ``names``' runs added; ``save(out)`` after each one."""
     import bench.target as bt
 
-    out: dict = {}
-    work = [(n, s, pid, {"target": over}) for n, _, over in CONFIGS for s in bt.SEQS for pid in bt.eligible(s)]
+    work = [(n, s, pid, {"target": over}) for n, _, over in CONFIGS if n in names
+            for s in bt.SEQS for pid in bt.eligible(s)]
     for seq in bt.SEQS:   # perception once per sequence (cached)
         from edge_app.eval.target_seq import loop_frames, read_seqinfo
         from edge_app.runtime.target_eval import default_video, perceive_sequence
@@ -146,8 +209,58 @@ def full(jobs: int) -> dict:
             if len(parts[(name, seq)]) == len(bt.eligible(seq)):
                 merged = bt.merge(parts[(name, seq)])
                 out.setdefault(name, {})[seq] = merged
+                save(out)
                 print(name, seq, {k: merged.get(k) for k in bt.KEYS}, flush=True)
     return out
+
+
+GT15 = {"before the hide (every sighting the target layer had)": (15, [50, 60, 70, 80, 92]),
+        "gt 19 at 108 (the detection the tracker gave gt 15's track)": (19, [108]),
+        "after (its new track, from 150)": (15, [150, 165, 185, 205])}
+
+
+def gt15_figure(path: Path) -> dict:
+    """PETS09-S2L1 gt 15: its gt crops before the hide, gt 19 passing behind the same sign, gt 15
+    after; and the centred cosine of its descriptors (our detector's, matched to gt) before vs after."""
+    import cv2
+
+    import bench.target as bt
+    from edge_app.eval.target_seq import loop_frames, match_boxes, read_seqinfo, read_visible_gt
+    from edge_app.runtime.target_eval import perceive_sequence
+
+    gt = read_visible_gt(bt.SEQS["PETS09-S2L1"][0])
+    want = {f: (gid, label) for label, (gid, fs) in GT15.items() for f in fs}
+    cap, k, tiles = cv2.VideoCapture(str(bt.VTEST)), 0, []
+    while k < max(want):
+        ok, im = cap.read()
+        k += 1
+        if ok and k in want:
+            gid, label = want[k]
+            b = np.round(gt[k][gid]).astype(int)
+            c = cv2.resize(im[max(b[1] - 10, 0):b[3] + 10, max(b[0] - 10, 0):b[2] + 10], (80, 200))
+            cv2.putText(c, f"{k} g{gid}", (2, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 255, 255), 1)
+            tiles.append(c)
+    cap.release()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), np.concatenate(tiles, 1), [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    cfg = bt._cfg({})
+    info = read_seqinfo(bt.SEQS["PETS09-S2L1"][0])
+    per = perceive_sequence(cfg, bt.VTEST, loop_frames(info.length, info.fps, cfg.runtime.rate_hz))
+    desc: dict = {}
+    for p in per:
+        m = match_boxes({i: np.asarray(b, np.float64) for i, b in enumerate(p["boxes"])}, gt.get(p["frame"] + 1, {}))
+        for i, gid in m.items():
+            desc.setdefault(gid, []).append((p["frame"] + 1, p["embeddings"][i]))
+    seen = np.array([d for v in desc.values() for f, d in v if f <= 92])   # everyone seen until the hide
+    mu = seen.mean(axis=0)
+    unit = lambda x: (x - mu) / np.linalg.norm(x - mu, axis=-1, keepdims=True)  # noqa: E731
+    early = unit(np.array([d for f, d in desc[15] if f <= 92]))
+    late = unit(np.array([d for f, d in desc[15] if f >= 150]))
+    g19 = unit(np.array([d for f, d in desc[19] if f <= 92]))
+    return {"early_n": len(early), "late_n": len(late), "early_early": float((early @ early.T).mean()),
+            "late_late": float((late @ late.T).mean()), "early_late": float((early @ late.T).mean()),
+            "late_best_early": float((early @ late.T).max(axis=0).mean()),
+            "late_best_gt19": float((g19 @ late.T).max(axis=0).mean())}
 
 
 def write_md(path: Path, doc: dict) -> None:
@@ -184,6 +297,24 @@ def write_md(path: Path, doc: dict) -> None:
                              f"{r['false_target_frames']} | {f(r['median_reacquire_s'])} | "
                              f"{f(r['min_reid_success_rate_100'])} | {f(g15) if seq == 'PETS09-S2L1' else '-'} |")
         lines.append("")
+    if "rematches" in doc:
+        lines += ["## Re-matches after a missed frame, every track, nine sequences (the ratio's choice)", "",
+                  "Each re-match of a track after at least one missed loop frame, judged by gt: the same person "
+                  "before and after, another person (a switch), or one side matching no gt at IoU 0.5; flagged: "
+                  "another unmatched track predicted nearer than ratio x the track's own prediction.", "",
+                  "| ratio | same person flagged | switches flagged | unknown flagged |", "|---|---|---|---|"]
+        for r, c in doc["rematches"].items():
+            lines.append(f"| {r} | {c['same']['flagged']} of {c['same']['of']} | {c['switch']['flagged']} of "
+                         f"{c['switch']['of']} | {c['unknown']['flagged']} of {c['unknown']['of']} |")
+        lines.append("")
+    if "gt15" in doc:
+        g = doc["gt15"]
+        lines += ["## PETS09-S2L1 gt 15's descriptors (own_track_gt15.png: the crops)", "",
+                  f"Centred cosine (mean of everyone seen until frame 92 removed) of our detector's descriptors "
+                  f"matched to gt: gt 15 before the hide ({g['early_n']} loop frames up to 92) with itself "
+                  f"{g['early_early']:.3f}; after (frames >= 150, {g['late_n']}) with itself {g['late_late']:.3f}; "
+                  f"before vs after {g['early_late']:.3f} (each late one's best early match, mean "
+                  f"{g['late_best_early']:.3f}; its best match in gt 19's before-frames {g['late_best_gt19']:.3f}).", ""]
     notes = RESULTS / "own_track-notes.md"
     path.write_text("\n".join(lines) + ("\n" + notes.read_text() if notes.is_file() else ""))
 
@@ -193,7 +324,10 @@ def main() -> int:
     ap.add_argument("--motion", action="store_true")
     ap.add_argument("--full", action="store_true")
     ap.add_argument("--report", action="store_true")
+    ap.add_argument("--rematches", action="store_true", help="every track's re-matches after a gap, by ratio")
+    ap.add_argument("--figure", action="store_true", help="gt 15's crops (own_track_gt15.png) and descriptor figures")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--only", nargs="+", help="--full: configuration names")
     ap.add_argument("--min-frames", type=int, default=10, help="motion: visible loop frames an identity needs")
     ap.add_argument("--out", default=str(RESULTS))
     a = ap.parse_args()
@@ -203,8 +337,15 @@ def main() -> int:
     if a.motion:
         doc["motion"] = motion(a.min_frames)
     if a.full:
-        doc["full"] = full(a.jobs)
-    if a.motion or a.full:
+        def save(figs):
+            doc["full"] = figs
+            path.write_text(json.dumps(doc, indent=1, default=float) + "\n")
+        full(a.jobs, a.only or [c[0] for c in CONFIGS], doc.get("full", {}), save)
+    if a.figure:
+        doc["gt15"] = gt15_figure(out / "own_track_gt15.png")
+    if a.rematches:
+        doc["rematches"] = rematches()
+    if a.motion or a.full or a.figure or a.rematches:
         path.write_text(json.dumps(doc, indent=1, default=float) + "\n")
     write_md(out / "own_track.md", doc)
     print((out / "own_track.md").read_text())
