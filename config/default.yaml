@@ -278,6 +278,8 @@ reid:
     motion_min_sightings: 2  # gate handover and tracklet link: only for a target seen in at least this many frames (one sighting has no velocity: the gate predicts it standing, and a track that flashed once at a border may be anyone) [source: ours]
     track_min_frames: 10  # track-level evidence: a model re-identification needs the candidate's track scored at least this many frames since the target was selected (2 s at 5 Hz) [source: ours]
     track_high_share: 0.9  # track-level evidence: and at least this share of its scored frames above delta_reid (one run of high scores after low ones is not enough) [source: ours]
+    track_calibration: true  # track-level evidence: the calibration margin is the mean over the candidate track's scored frames (at least calib_margin), not each frame's (false: every frame of the confirm_frames streak must reach calib_margin) [source: ours]
+    confirm_during_evidence: true  # track-level evidence: the confirm_frames streak runs while the track's evidence accumulates, both asked on the deciding frame (false: the streak starts once the track-level evidence holds) [source: ours]
     model_after_exit: false  # a model re-identification also after the target was last seen at the image border (exit_margin): people walking in there are strangers the model was never trained against [source: ours]
     centred: true  # calibration: remove the mean descriptor of everyone seen before the cosine [source: ours]
     gallery_size: 100  # calibration: descriptors kept of the target and of the others [source: ours]

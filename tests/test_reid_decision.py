@@ -88,3 +88,71 @@ def test_the_ledger_counts_per_track_starts_over_with_a_new_target_and_stays_bou
     assert sm.ledger.counts(7) == (1, 1)
     sm.select(7, [c])
     assert sm.ledger.counts(7) == (0, 0)
+
+
+def test_the_confirm_streak_runs_while_the_track_evidence_accumulates():
+    # confirm_frames 3 and track_min_frames 4: the 4th scored frame decides (both hold there);
+    # before, the streak started only once the track had its 4 frames (the 6th decided)
+    for during, expect in ((True, 3), (False, 5)):
+        sm = TargetStateMachine(settings(confirm_frames=3, confirm_during_evidence=during))
+        t0 = lose_target(sm)
+        assert scored(sm, 9, 320.0, [0.99] * 8, t0) == expect
+        assert sm.state == REIDENTIFIED and sm.target_id == 9
+    # a low frame still breaks the streak: 4 scored with 3 high ends on a run of 2, then 3 in a row
+    sm = TargetStateMachine(settings(confirm_frames=3, track_high_share=0.7))
+    t0 = lose_target(sm)
+    assert scored(sm, 9, 320.0, [0.99, 0.99, 0.1, 0.99, 0.99, 0.99], t0) == 5
+
+
+def _calibrated(sm, rng):
+    """The target (gallery around ``base[0]``) seen beside someone else (``base[1]``)."""
+    base = rng.normal(0, 1, (2, 64)).astype(np.float32)
+    a, b = person(1, 100.0, 0), person(2, 400.0, 1)
+    sm.select(1, [a, b])
+    for k in range(10):
+        d = np.stack([base[0] + rng.normal(0, 0.1, 64), base[1] + rng.normal(0, 0.1, 64)]).astype(np.float32)
+        sm.step([a, b], IMG, False, t=0.2 * k, descriptors=d)
+    return base, 2.0
+
+
+def test_the_calibration_of_a_model_reidentification_is_the_tracks_mean_margin():
+    # a returner whose descriptor scatters about the target's side: every other frame it looks
+    # nearer the other person (margin < 0), on average nearer the target (mean margin > 0)
+    def run(track_calibration):
+        rng = np.random.default_rng(3)
+        sm = TargetStateMachine(settings(confirm_frames=3, calibration=True, calib_margin=0.0,
+                                         track_calibration=track_calibration))
+        base, t0 = _calibrated(sm, rng)
+        c = person(9, 250.0)
+        margins = []
+        for k in range(12):
+            w = 0.8 if k % 2 == 0 else 0.35            # weight of the target's look in the candidate's
+            d = (w * base[0] + (1 - w) * base[1]).astype(np.float32)[None]
+            t = t0 + 0.2 * k
+            sm.step([c], IMG, True, t=t, descriptors=d)
+            margins.append(sm.evidence.appearance_margin(c, d))
+            sm.apply_scores(sm.generation, {9: 0.99}, [c], d, t=t)
+            if sm.state != LOST:
+                return k, margins, sm
+        return None, margins, sm
+
+    k, margins, sm = run(False)
+    assert k is None and sm.rejected.get("appearance", 0) == 6   # never 3 frames in a row above 0
+    assert min(margins[1::2]) < 0 < min(margins[0::2]) and np.mean(margins) > 0
+    k, _, sm = run(True)
+    assert k == 3 and sm.state == REIDENTIFIED and sm.target_id == 9   # track_min_frames 4, mean > 0
+    assert sm.ledger.mean_margin(9) > 0
+
+
+def test_a_track_that_looks_nearer_someone_else_on_average_is_not_reidentified():
+    rng = np.random.default_rng(4)
+    sm = TargetStateMachine(settings(confirm_frames=3, calibration=True, calib_margin=0.0))
+    base, t0 = _calibrated(sm, rng)
+    c = person(9, 250.0)
+    for k in range(12):
+        w = 0.6 if k % 3 == 0 else 0.3                 # now and then the target's side, mostly the other's
+        d = (w * base[0] + (1 - w) * base[1]).astype(np.float32)[None]
+        sm.step([c], IMG, True, t=t0 + 0.2 * k, descriptors=d)
+        sm.apply_scores(sm.generation, {9: 0.99}, [c], d, t=t0 + 0.2 * k)
+    assert sm.state == LOST and sm.ledger.mean_margin(9) < 0
+    assert sm.rejected["track_appearance"] >= 8

@@ -396,7 +396,8 @@ def test_a_candidate_nearer_someone_else_in_appearance_is_not_reidentified():
     rng = np.random.default_rng(1)
     base = rng.normal(0, 1, (3, 64)).astype(np.float32)
     desc = lambda k: base[k] + rng.normal(0, 0.1, 64).astype(np.float32)   # noqa: E731
-    sm = TargetStateMachine(levers(plausibility=False))
+    # the per-frame calibration (track_calibration false; test_reid_decision.py has the track-level one)
+    sm = TargetStateMachine(levers(plausibility=False, track_calibration=False))
     a, b = box_track(1, 100.0, 0), box_track(2, 300.0, 1)
     sm.select(1, [a, b])
     for k in range(10):

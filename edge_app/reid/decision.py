@@ -10,6 +10,16 @@ after a low one does not make a stranger the target. The ledger is kept per gene
 (a new selection starts over) and bounded (``cap`` tracks, the least recently scored go
 first; tracker ids are never reused).
 
+The appearance calibration is track-level too (``track_calibration``): the mean of the
+candidate's calibration margins over its scored frames must reach ``calib_margin``. A
+returning person's margin per frame scatters about its mean (on real video +-0.2), so a
+per-frame test at the mean's level, asked in a row, passes by chance after a while rather
+than telling people apart; the mean over the track asks the same question on less noise.
+With ``confirm_during_evidence`` the ``confirm_frames`` streak (the frames in a row that
+pass the per-frame checks) runs while the track's evidence accumulates: both are asked on
+the frame that decides, rather than the streak starting only once the track's evidence is
+complete (which asked for ``track_min_frames + confirm_frames - 1`` frames).
+
 Where the target left: when it was last seen at the image border (``exit_margin``) it may
 have walked out, and the people who walk in there later are strangers the model has never
 been trained against; without ``model_after_exit`` the model does not re-identify anyone
@@ -26,17 +36,23 @@ class ScoreLedger:
     def __init__(self, ts, cap: int = 512):
         self.s = ts
         self.cap = cap
-        self._n: dict = {}       # id -> [scored frames, frames above delta_reid, last update]
+        # id -> [scored frames, frames above delta_reid, last update, margins summed, frames with a margin]
+        self._n: dict = {}
         self._tick = 0
 
-    def add(self, scores: dict) -> None:
-        """One scored frame: ``scores`` track id -> probability (the candidates scored)."""
+    def add(self, scores: dict, margins: Optional[dict] = None) -> None:
+        """One scored frame: ``scores`` track id -> probability (the candidates scored);
+        ``margins`` track id -> calibration margin (None or absent: no descriptor)."""
         self._tick += 1
         for i, s in scores.items():
-            rec = self._n.setdefault(i, [0, 0, 0])
+            rec = self._n.setdefault(i, [0, 0, 0, 0.0, 0])
             rec[0] += 1
             rec[1] += int(float(s) > self.s.delta_reid)
             rec[2] = self._tick
+            m = None if margins is None else margins.get(i)
+            if m is not None:
+                rec[3] += float(m)
+                rec[4] += 1
         if len(self._n) > self.cap:
             for i in sorted(self._n, key=lambda k: self._n[k][2])[:len(self._n) - self.cap]:
                 del self._n[i]
@@ -45,6 +61,11 @@ class ScoreLedger:
         """``(scored frames, frames above delta_reid)`` of ``track_id``."""
         n = self._n.get(track_id)
         return (0, 0) if n is None else (n[0], n[1])
+
+    def mean_margin(self, track_id: int) -> Optional[float]:
+        """Mean calibration margin of ``track_id``'s scored frames (None: none had a descriptor)."""
+        n = self._n.get(track_id)
+        return None if n is None or not n[4] else n[3] / n[4]
 
     def consistent(self, track_id: int) -> bool:
         """Whether the track's scores so far make it the target (module doc)."""
@@ -59,4 +80,27 @@ def model_objection(ledger: ScoreLedger, evidence, ts, track_id: int, image_shap
         return "left_view"
     if not ledger.consistent(track_id):
         return "track_evidence"
+    if ts.calibration and ts.track_calibration:
+        m = ledger.mean_margin(track_id)
+        if m is None or m < ts.calib_margin:
+            return "track_appearance"
     return None
+
+
+def ready(ledger: ScoreLedger, evidence, ts, streak: dict, passed: dict, image_shape, reject) -> list:
+    """``[(score, track id)]`` of the candidates re-identified by the model this frame:
+    ``passed`` (id -> score) passed this frame's checks and the ``confirm_frames`` streak
+    (``streak``, updated in place), and their track-level evidence has no objection
+    (``reject(why)`` counts the objections). Without ``confirm_during_evidence`` an
+    objection breaks the streak (the streak starts once the track's evidence is complete)."""
+    objections = {}
+    for i in passed:
+        why = model_objection(ledger, evidence, ts, i, image_shape)
+        if why is not None:
+            objections[i] = why
+            reject(why)
+    counted = passed if ts.confirm_during_evidence else {i: s for i, s in passed.items() if i not in objections}
+    new = {i: streak.get(i, 0) + 1 for i in counted}
+    streak.clear()
+    streak.update(new)
+    return [(passed[i], i) for i, n in streak.items() if n >= ts.confirm_frames and i not in objections]

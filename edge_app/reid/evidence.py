@@ -178,14 +178,16 @@ class Evidence:
             return 2.0   # nobody else seen: the largest cosine margin
         return s_pos - float(np.max(self._centre(self.neg.rows()) @ c))
 
-    def reject(self, cand, descriptors, t: Optional[float]) -> Optional[str]:
-        """Why ``cand`` may not be re-identified now (None: no objection)."""
+    def reject(self, cand, descriptors, t: Optional[float], margin=None) -> Optional[str]:
+        """Why ``cand`` may not be re-identified now (None: no objection). ``margin``: its
+        :meth:`appearance_margin` when the caller has it. With ``track_calibration`` the
+        margin is judged over the candidate's track (edge_app.reid.decision), not here."""
         if self.s.plausibility and not self.plausible(cand, t):
             return "implausible"
         if self.s.calibration:
-            m = self.appearance_margin(cand, descriptors)
+            m = self.appearance_margin(cand, descriptors) if margin is None else margin
             if m is None:
                 return "no_descriptor"
-            if m < self.s.calib_margin:
+            if m < self.s.calib_margin and not self.s.track_calibration:
                 return "appearance"
         return None

@@ -173,6 +173,13 @@ class TargetSettings:
     track_high_share: float = param(0.9, "track-level evidence: and at least this share of its scored frames above "
                                     "delta_reid (one run of high scores after low ones is not enough)", min=0.0,
                                     max=1.0, source=OURS)
+    track_calibration: bool = param(True, "track-level evidence: the calibration margin is the mean over the "
+                                    "candidate track's scored frames (at least calib_margin), not each frame's "
+                                    "(false: every frame of the confirm_frames streak must reach calib_margin)",
+                                    source=OURS)
+    confirm_during_evidence: bool = param(True, "track-level evidence: the confirm_frames streak runs while the track's "
+                                          "evidence accumulates, both asked on the deciding frame (false: the streak "
+                                          "starts once the track-level evidence holds)", source=OURS)
     model_after_exit: bool = param(False, "a model re-identification also after the target was last seen at the "
                                    "image border (exit_margin): people walking in there are strangers the model "
                                    "was never trained against", source=OURS)

@@ -22,7 +22,8 @@ from typing import Optional
 
 import numpy as np
 
-from edge_app.reid.decision import ScoreLedger, model_objection
+from edge_app.reid.decision import ScoreLedger
+from edge_app.reid.decision import ready as model_ready
 from edge_app.reid.evidence import Evidence
 from edge_app.reid.own_track import OwnTrackGuard
 from edge_app.reid.settings import ReIDSettings
@@ -175,12 +176,12 @@ class TargetStateMachine:
         if self.target_id in current:
             return
         ts = self.settings.target
-        self.ledger.add({i: s for i, s in scores.items() if i in current})
+        margins = {i: self.evidence.appearance_margin(current[i], descriptors) for i in scores if i in current}
+        self.ledger.add({i: s for i, s in scores.items() if i in current}, margins)
         keep = {}
         for i, s in scores.items():
             if i in current:   # the evidence of every scored candidate (benches read it)
-                self.log.append((self.t, i, float(s), self.evidence.appearance_margin(current[i], descriptors),
-                                 self.evidence.plausible(current[i], self.t)))
+                self.log.append((self.t, i, float(s), margins[i], self.evidence.plausible(current[i], self.t)))
             why = None
             if s <= ts.delta_reid:
                 why = "score"
@@ -189,14 +190,12 @@ class TargetStateMachine:
             elif ts.exclusion and i in self._excluded:
                 why = "excluded"
             else:
-                why = (self.evidence.reject(current[i], descriptors, self.t)
-                       or model_objection(self.ledger, self.evidence, ts, i, self._image_shape))
+                why = self.evidence.reject(current[i], descriptors, self.t, margins[i])
             if why is None:
                 keep[i] = s
             else:
                 self.rejected[why] = self.rejected.get(why, 0) + 1
-        self.streak = {i: self.streak.get(i, 0) + 1 for i in keep}
-        ready = [(keep[i], i) for i, n in self.streak.items() if n >= ts.confirm_frames]
+        ready = model_ready(self.ledger, self.evidence, ts, self.streak, keep, self._image_shape, self._reject)
         if ready:
             score, tid = max(ready)
             self.target_id, self.state, self.score = tid, REIDENTIFIED, float(score)
