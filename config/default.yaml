@@ -280,6 +280,7 @@ reid:
     track_high_share: 0.9  # track-level evidence: and at least this share of its scored frames above delta_reid (one run of high scores after low ones is not enough) [source: ours]
     track_calibration: true  # track-level evidence: the calibration margin is the mean over the candidate track's scored frames (at least calib_margin), not each frame's (false: every frame of the confirm_frames streak must reach calib_margin) [source: ours]
     confirm_during_evidence: true  # track-level evidence: the confirm_frames streak runs while the track's evidence accumulates, both asked on the deciding frame (false: the streak starts once the track-level evidence holds) [source: ours]
+    clear_candidate: true  # track-level evidence: a track born inside the image (not at a border) after the target's last sighting, above delta_reid in every scored frame while no other candidate was, needs only the confirm_frames streak, not track_min_frames (nobody competes) [source: ours]
     model_after_exit: false  # a model re-identification also after the target was last seen at the image border (exit_margin): people walking in there are strangers the model was never trained against [source: ours]
     centred: true  # calibration: remove the mean descriptor of everyone seen before the cosine [source: ours]
     gallery_size: 100  # calibration: descriptors kept of the target and of the others [source: ours]

@@ -12,7 +12,7 @@ IMG = (480, 640, 3)
 
 def settings(**kw):
     base = dict(confirm_frames=1, plausibility=False, calibration=False, handover_s=0.0, link_s=0.0,
-                lost_after_s=0.0, track_min_frames=4, track_high_share=0.75)
+                lost_after_s=0.0, track_min_frames=4, track_high_share=0.75, clear_candidate=False)
     base.update(kw)
     return ReIDSettings(target=TargetSettings(**base))
 
@@ -156,3 +156,33 @@ def test_a_track_that_looks_nearer_someone_else_on_average_is_not_reidentified()
         sm.apply_scores(sm.generation, {9: 0.99}, [c], d, t=t0 + 0.2 * k)
     assert sm.state == LOST and sm.ledger.mean_margin(9) < 0
     assert sm.rejected["track_appearance"] >= 8
+
+
+def test_a_new_track_the_model_singles_out_from_its_birth_needs_only_the_confirm_streak():
+    fast = dict(confirm_frames=3, track_min_frames=10, clear_candidate=True)
+    sm = TargetStateMachine(settings(**fast))
+    t0 = lose_target(sm)
+    assert scored(sm, 9, 320.0, [0.99] * 12, t0) == 2          # born inside after the loss, alone high
+    assert sm.state == REIDENTIFIED and sm.target_id == 9
+    # the same without the lever: the full track-level evidence (10 scored frames)
+    sm = TargetStateMachine(settings(**(fast | {"clear_candidate": False})))
+    assert scored(sm, 9, 320.0, [0.99] * 12, lose_target(sm)) == 9
+    # ever low: the full evidence (10 scored, 0.75 high)
+    sm = TargetStateMachine(settings(**fast))
+    assert scored(sm, 9, 320.0, [0.1] + [0.99] * 11, lose_target(sm)) == 9
+    # born at the border (a newcomer walks in there): the full evidence
+    sm = TargetStateMachine(settings(**fast))
+    assert scored(sm, 9, 5.0, [0.99] * 12, lose_target(sm)) == 9
+
+
+def test_a_new_track_is_not_singled_out_when_another_candidate_scored_high_beside_it():
+    sm = TargetStateMachine(settings(confirm_frames=3, track_min_frames=10, clear_candidate=True))
+    t0 = lose_target(sm)
+    c, d = person(9, 320.0, 0), person(8, 450.0, 1)
+    for k in range(12):
+        t = t0 + 0.2 * k
+        sm.step([c, d], IMG, True, t=t)
+        sm.apply_scores(sm.generation, {9: 0.99, 8: 0.95 if k == 1 else 0.05}, [c, d], t=t)
+        if sm.state != LOST:
+            break
+    assert k == 9 and sm.target_id == 9 and not sm.ledger.unanimous(9) and sm.rejected["track_evidence"] >= 7

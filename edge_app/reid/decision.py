@@ -20,6 +20,13 @@ pass the per-frame checks) runs while the track's evidence accumulates: both are
 the frame that decides, rather than the streak starting only once the track's evidence is
 complete (which asked for ``track_min_frames + confirm_frames - 1`` frames).
 
+Nobody competes (``clear_candidate``): a track born inside the image (not at a border,
+where newcomers walk in) after the target's last sighting, and scored above delta_reid in
+every frame since while no other candidate was, needs only the ``confirm_frames`` streak:
+its evidence covers its whole life (it was never low; no one else looked like the target),
+so waiting ``track_min_frames`` adds nothing the share could refuse. A track that was ever
+low, or shared a frame with another high candidate, waits for the full track-level evidence.
+
 Where the target left: when it was last seen at the image border (``exit_margin``) it may
 have walked out, and the people who walk in there later are strangers the model has never
 been trained against; without ``model_after_exit`` the model does not re-identify anyone
@@ -36,7 +43,8 @@ class ScoreLedger:
     def __init__(self, ts, cap: int = 512):
         self.s = ts
         self.cap = cap
-        # id -> [scored frames, frames above delta_reid, last update, margins summed, frames with a margin]
+        # id -> [scored frames, frames above delta_reid, last update, margins summed, frames with a margin,
+        #        scored above delta_reid in a frame where another candidate was too]
         self._n: dict = {}
         self._tick = 0
 
@@ -44,11 +52,13 @@ class ScoreLedger:
         """One scored frame: ``scores`` track id -> probability (the candidates scored);
         ``margins`` track id -> calibration margin (None or absent: no descriptor)."""
         self._tick += 1
+        high = [i for i, s in scores.items() if float(s) > self.s.delta_reid]
         for i, s in scores.items():
-            rec = self._n.setdefault(i, [0, 0, 0, 0.0, 0])
+            rec = self._n.setdefault(i, [0, 0, 0, 0.0, 0, False])
             rec[0] += 1
             rec[1] += int(float(s) > self.s.delta_reid)
             rec[2] = self._tick
+            rec[5] = rec[5] or (i in high and len(high) > 1)
             m = None if margins is None else margins.get(i)
             if m is not None:
                 rec[3] += float(m)
@@ -72,13 +82,30 @@ class ScoreLedger:
         n, high = self.counts(track_id)
         return n >= self.s.track_min_frames and high >= self.s.track_high_share * n - 1e-9
 
+    def unanimous(self, track_id: int) -> bool:
+        """Scored, above delta_reid in every scored frame, and never beside another candidate that was."""
+        n = self._n.get(track_id)
+        return n is not None and n[0] > 0 and n[1] == n[0] and not n[5]
 
-def model_objection(ledger: ScoreLedger, evidence, ts, track_id: int, image_shape) -> Optional[str]:
+
+def singled_out(ledger: ScoreLedger, evidence, ts, track_id: int, birth) -> bool:
+    """Whether nobody competes with ``track_id`` (``clear_candidate``): its track was born
+    (``birth``: the linker's first sighting and whether it was at the border) inside the
+    image after the target's last sighting, and the model scored it above delta_reid in
+    every frame since, while no other candidate was (module doc)."""
+    if not ts.clear_candidate or birth is None or evidence.last_t is None:
+        return False
+    sighting, at_border = birth
+    return not at_border and sighting[0] > evidence.last_t and ledger.unanimous(track_id)
+
+
+def model_objection(ledger: ScoreLedger, evidence, ts, track_id: int, image_shape, birth=None) -> Optional[str]:
     """Why the model may not re-identify ``track_id`` now on this track-level evidence
-    (None: no objection); ``evidence``: the state machine's :class:`~edge_app.reid.evidence.Evidence`."""
+    (None: no objection); ``evidence``: the state machine's :class:`~edge_app.reid.evidence.Evidence`;
+    ``birth``: the track's first sighting as the linker keeps it (:func:`singled_out`)."""
     if not ts.model_after_exit and evidence.left_view(image_shape, ts.exit_margin):
         return "left_view"
-    if not ledger.consistent(track_id):
+    if not ledger.consistent(track_id) and not singled_out(ledger, evidence, ts, track_id, birth):
         return "track_evidence"
     if ts.calibration and ts.track_calibration:
         m = ledger.mean_margin(track_id)
@@ -87,15 +114,16 @@ def model_objection(ledger: ScoreLedger, evidence, ts, track_id: int, image_shap
     return None
 
 
-def ready(ledger: ScoreLedger, evidence, ts, streak: dict, passed: dict, image_shape, reject) -> list:
+def ready(ledger: ScoreLedger, evidence, ts, streak: dict, passed: dict, image_shape, reject,
+          births: Optional[dict] = None) -> list:
     """``[(score, track id)]`` of the candidates re-identified by the model this frame:
     ``passed`` (id -> score) passed this frame's checks and the ``confirm_frames`` streak
     (``streak``, updated in place), and their track-level evidence has no objection
-    (``reject(why)`` counts the objections). Without ``confirm_during_evidence`` an
+    (``reject(why)`` counts the objections; ``births``: id -> the linker's first sighting). Without ``confirm_during_evidence`` an
     objection breaks the streak (the streak starts once the track's evidence is complete)."""
     objections = {}
     for i in passed:
-        why = model_objection(ledger, evidence, ts, i, image_shape)
+        why = model_objection(ledger, evidence, ts, i, image_shape, (births or {}).get(i))
         if why is not None:
             objections[i] = why
             reject(why)

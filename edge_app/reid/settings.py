@@ -180,6 +180,10 @@ class TargetSettings:
     confirm_during_evidence: bool = param(True, "track-level evidence: the confirm_frames streak runs while the track's "
                                           "evidence accumulates, both asked on the deciding frame (false: the streak "
                                           "starts once the track-level evidence holds)", source=OURS)
+    clear_candidate: bool = param(True, "track-level evidence: a track born inside the image (not at a border) after "
+                                  "the target's last sighting, above delta_reid in every scored frame while no other "
+                                  "candidate was, needs only the confirm_frames streak, not track_min_frames (nobody "
+                                  "competes)", source=OURS)
     model_after_exit: bool = param(False, "a model re-identification also after the target was last seen at the "
                                    "image border (exit_margin): people walking in there are strangers the model "
                                    "was never trained against", source=OURS)

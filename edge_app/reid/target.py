@@ -195,7 +195,8 @@ class TargetStateMachine:
                 keep[i] = s
             else:
                 self.rejected[why] = self.rejected.get(why, 0) + 1
-        ready = model_ready(self.ledger, self.evidence, ts, self.streak, keep, self._image_shape, self._reject)
+        ready = model_ready(self.ledger, self.evidence, ts, self.streak, keep, self._image_shape, self._reject,
+                            self.linker.first)
         if ready:
             score, tid = max(ready)
             self.target_id, self.state, self.score = tid, REIDENTIFIED, float(score)
