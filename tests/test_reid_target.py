@@ -893,3 +893,20 @@ def test_the_default_grace_bridges_the_target_tracks_usual_gaps_without_flicker(
         states.append(sm.state)
     assert states[:9] == [TRACKING] * 9
     assert states[-1] == LOST and TRACKING in states[9:]
+
+
+def test_a_new_track_that_clearly_looks_like_the_target_is_handed_it_during_the_grace():
+    """The target's detections stop; 0.4 s later (inside the 1 s grace, the tracker still keeps
+    the target's track) a new track on its path clearly looks like it: with motion_in_grace it
+    is the target at once; without, the state waits out the grace first. One that looks like
+    the known person is not handed it either way."""
+    desc = _people(8)
+    kw = dict(handover_s=5.0, handover_frames=1, plausibility=False, handover_close_margin=0.1, lost_after_s=1.0)
+    for looks, in_grace, expect in ((0, True, REIDENTIFIED), (0, False, TRACKING), (1, True, TRACKING)):
+        sm = TargetStateMachine(levers(motion_in_grace=in_grace, **kw), track_lifetime_s=3.0)
+        known = _walk_then_lose_seen(sm, desc)
+        new = box_track(9, 200.0, 0)                                 # on the prediction at t = 1.4 s
+        sm.step([new, known], IMG, False, t=1.4, descriptors=np.stack([desc(looks), desc(1)]),
+                boxes=np.stack([new.box, known.box]))
+        assert sm.state == expect, (looks, in_grace, sm.rejected)
+        assert sm.handovers == (expect == REIDENTIFIED) and sm.target_id == (9 if expect == REIDENTIFIED else 1)

@@ -163,6 +163,9 @@ class TargetSettings:
                                       "(a track born while the tracker kept the target's own: gate handover and "
                                       "link) and a hidden competitor (gate handover); false: those always block",
                                       source=OURS)
+    motion_in_grace: bool = param(True, "gate handover and tracklet link also during the grace (lost_after_s), where "
+                                  "the tracker still keeps the target's track: only a new track that clearly looks like "
+                                  "the target can pass then (appearance_overrule, needs calibration)", source=OURS)
     motion_min_sightings: int = param(2, "gate handover and tracklet link: only for a target seen in at least this "
                                       "many frames (one sighting has no velocity: the gate predicts it standing, "
                                       "and a track that flashed once at a border may be anyone)", min=1,

@@ -246,6 +246,7 @@ class TargetStateMachine:
         if self.state in (TRACKING, REIDENTIFIED):
             grace = self.settings.target.lost_after_s
             if t is not None and self.last_seen_t is not None and t - self.last_seen_t <= grace + 1e-9:
+                self._motion_in_grace(vis, t, descriptors, boxes, image_shape, workers_ok)
                 return plan          # a missed detection or two: still the target, not measured
             self.state, self.score, self.streak = LOST, None, {}
         candidates = sorted(i for i in vis if not (self.settings.target.exclusion and i in self._excluded))
@@ -255,6 +256,18 @@ class TargetStateMachine:
         if model_ready:
             plan.candidates = candidates
         return plan
+
+    def _motion_in_grace(self, vis: dict, t, descriptors, boxes, image_shape, workers_ok: bool) -> bool:
+        """During the grace (``lost_after_s``) the tracker still keeps the target's track, so
+        only a new track that clearly looks like the target (the appearance overrule) can be
+        handed it or linked; with ``motion_in_grace`` that happens at once rather than after
+        the grace. Without calibration (no descriptors) nothing could pass: not tried."""
+        ts = self.settings.target
+        if not (ts.motion_in_grace and workers_ok and ts.calibration and ts.appearance_overrule):
+            return False
+        candidates = sorted(i for i in vis if not (ts.exclusion and i in self._excluded))
+        return self._handover(vis, candidates, t, descriptors, boxes, image_shape) or \
+            self._link(vis, t, descriptors, image_shape)
 
     def _handover(self, vis: dict, candidates: list, t, descriptors, boxes=None, image_shape=None) -> bool:
         """Within ``handover_s`` of the target's track ending, a new track is the target
