@@ -78,6 +78,18 @@ CONFIGS = [
     ("ocbp-delta-sim-0.5", "ocbp, memory delta_sim 0.5", {"target": OFF, "memory": {"delta_sim": 0.5}}),
     ("ocbp-delta-sim-0.3", "ocbp, memory delta_sim 0.3", {"target": OFF, "memory": {"delta_sim": 0.3}}),
     ("ocbp-delta-sim-0.9", "ocbp, memory delta_sim 0.9", {"target": OFF, "memory": {"delta_sim": 0.9}}),
+    # issue 15 lane 15f: re-acquisition speed (reid/decision.py)
+    ("no-clear-candidate", "chosen, every model re-ID waits for the full track-level evidence (no 'nobody competes' "
+     "short cut)", {"target": {"clear_candidate": False}}),
+    ("frame-calibration", "chosen, the calibration margin asked in every frame of the streak (not the track's mean)",
+     {"target": {"track_calibration": False}}),
+    ("streak-after-evidence", "chosen, the confirm_frames streak starts once the track-level evidence holds",
+     {"target": {"confirm_during_evidence": False}}),
+    ("no-motion-in-grace", "chosen, no gate handover / tracklet link during the 1 s grace",
+     {"target": {"motion_in_grace": False}}),
+    ("decision-before-15f", "chosen with the four 15f levers off (the decision as on main 6b5ec89)",
+     {"target": {"clear_candidate": False, "track_calibration": False, "confirm_during_evidence": False,
+                 "motion_in_grace": False}}),
 ]
 # the ablation as one table (issue 15 item 5): OCBP's memory on/off for chosen and ocbp, delta_sim <= 0.5 and
 # the default 0.75, then each lever of chosen off
