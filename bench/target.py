@@ -116,6 +116,7 @@ def eligible(seq: str) -> list:
     return identities(read_visible_gt(SEQS[seq][0]), [], 50)
 
 
+DELTA_REID = 0.8   # reid.target.delta_reid (OCBP's), asserted against the config in main()
 _SHARED: dict = {}   # seq -> (perception, tracks), set before the pool forks (the workers inherit it)
 
 
@@ -152,12 +153,24 @@ def run_one(args) -> tuple:
     return name, seq, fig, p
 
 
+def model_counts(p: dict, evidence: list, delta_reid: float) -> None:
+    """The model's own figures, before any decision: of the scored candidates (the target
+    lost), how many were the person's own tracks and how many of those scored above
+    delta_reid; the same for everyone else (other people and boxes matching nobody)."""
+    own = [e[2] for e in evidence if e[1] == p["id"]]
+    other = [e[2] for e in evidence if e[1] != p["id"]]
+    p["model_scored"] = {"own": len(own), "own_high": sum(v > delta_reid for v in own),
+                         "others": len(other), "others_high": sum(v > delta_reid for v in other)}
+
+
 def merge(figs: list) -> dict:
     from edge_app.eval.target_seq import summarise
 
     per_id = sorted((f[1] for f in figs), key=lambda p: p["id"])
     head = {k: v for k, v in figs[0][0].items() if k not in ("per_identity",) and k not in summarise([])}
-    return {**head, **summarise(per_id), "per_identity": per_id}
+    counts = [p["model_scored"] for p in per_id if "model_scored" in p]
+    total = {k: sum(c[k] for c in counts) for k in ("own", "own_high", "others", "others_high")} if counts else None
+    return {**head, **summarise(per_id), "model_scored": total, "per_identity": per_id}
 
 
 def timeline_png(seq: str, p: dict, path: Path, evidence: list | None = None, fps: float | None = None) -> None:
@@ -217,10 +230,18 @@ def _losses(r: dict) -> str:
     return " / ".join(str(r.get("losses", {}).get(k, "-")) for k in LOSS_CAUSES)
 
 
+def _shares(r: dict) -> str:
+    m = r.get("model_scored")
+    if not m:
+        return "-"
+    share = lambda a, b: "-" if not b else f"{a / b:.2f} of {b}"  # noqa: E731
+    return f"{share(m['own_high'], m['own'])} / {share(m['others_high'], m['others'])}"
+
+
 def table(results: dict) -> str:
     lines = ["| config | main | sequence | mean success | mean reid_success | wrong re-IDs | correct re-IDs | false-target "
              "frames | median re-acq. (s) | min reid_success (>=100 frames) | missed frames: wrong track / coasting "
-             "/ no track / excluded / lost |", "|" + "---|" * 11]
+             "/ no track / excluded / lost | model: own tracks / others above delta_reid |", "|" + "---|" * 12]
     f = lambda v: "-" if v is None else (f"{v:.3f}" if isinstance(v, float) else str(v))  # noqa: E731
     for name in sorted(results, key=lambda n: TABLE.index(n) if n in TABLE else len(TABLE)):
         for seq in SEQS:
@@ -230,7 +251,7 @@ def table(results: dict) -> str:
             lines.append(f"| {name} | {r.get('run', {}).get('commit', '?')} | {seq} | {f(r['mean_success_rate'])} | {f(r['mean_reid_success_rate'])} | "
                          f"{r['wrong_reidentifications']} | {r['correct_reidentifications']} | "
                          f"{r['false_target_frames']} | {f(r['median_reacquire_s'])} | "
-                         f"{f(r['min_reid_success_rate_100'])} | {_losses(r)} |")
+                         f"{f(r['min_reid_success_rate_100'])} | {_losses(r)} | {_shares(r)} |")
     return "\n".join(lines)
 
 
@@ -258,24 +279,36 @@ def write_md(out: Path, results: dict, run: dict | None = None) -> None:
 
 
 def report(out: Path, timelines: bool = False) -> int:
-    """target.json / target.md from every configuration whose identities are all in the cache
-    (and, with ``timelines``, the timelines of ``chosen`` redrawn from it)."""
+    """target.json / target.md again from the per-identity results in the cache: the rows of
+    the run recorded in target.json's "_run" (with its commit and load), else every
+    configuration whose identities are all there; with ``timelines``, chosen's timelines
+    redrawn. The figures are the cached runs'; only the rendering is this code's."""
     cache = ROOT / ".cache" / "target-eval"
+    old = json.loads((out / "target.json").read_text()) if (out / "target.json").is_file() else {}
+    run = old.get("_run")
+    names = list(run["row_s"]) if run else [c[0] for c in CONFIGS]
     results: dict = {}
-    for name, _, _ in CONFIGS:
+    for name in names:
         for seq in SEQS:
             files = [cache / f"result-{name}-{seq}-{pid}.json" for pid in eligible(seq)]
-            if all(f.is_file() for f in files):
-                fig = merge([tuple(json.loads(f.read_text())) for f in files])
-                for q in fig["per_identity"]:
-                    if name == "chosen" and timelines:   # redrawn from the cached runs
-                        ev = cache / f"evidence-{name}-{seq}-{q['id']}.json"
-                        timeline_png(seq, q, out / "target-timelines" / f"{seq}-id{q['id']:02d}.png",
-                                     json.loads(ev.read_text()) if ev.is_file() else None, fig.get("fps"))
-                    q.pop("timeline", None)
-                results.setdefault(name, {})[seq] = fig
-    (out / "target.json").write_text(json.dumps(results, indent=1) + "\n")
-    write_md(out, results)
+            if not all(f.is_file() for f in files):
+                continue
+            figs = [tuple(json.loads(f.read_text())) for f in files]
+            for _, q in figs:
+                ev = cache / f"evidence-{name}-{seq}-{q['id']}.json"
+                ev = json.loads(ev.read_text()) if ev.is_file() else None
+                if ev is not None:
+                    model_counts(q, ev, DELTA_REID)
+                if name == "chosen" and timelines:   # redrawn from the cached runs
+                    timeline_png(seq, q, out / "target-timelines" / f"{seq}-id{q['id']:02d}.png", ev,
+                                 figs[0][0].get("fps"))
+                q.pop("timeline", None)
+            fig = merge(figs)
+            if old.get(name, {}).get(seq, {}).get("run"):
+                fig["run"] = old[name][seq]["run"]
+            results.setdefault(name, {})[seq] = fig
+    (out / "target.json").write_text(json.dumps({"_run": run, **results} if run else results, indent=1) + "\n")
+    write_md(out, results, run)
     print(table(results))
     return 0
 
@@ -320,6 +353,8 @@ def main() -> int:
         if not a.allow_dirty:
             sys.exit(f"{ROOT}: tracked files differ from {run['commit']}; commit, or --allow-dirty")
         print(f"warning: dirty tree at {run['commit']}: the figures are not that commit's", file=sys.stderr)
+    if _cfg({}).reid.target.delta_reid != DELTA_REID:
+        sys.exit(f"reid.target.delta_reid is not {DELTA_REID}: set DELTA_REID")
     loads = [os.getloadavg()[0]]
     run.update(started=time.strftime("%Y-%m-%d %H:%M", time.gmtime()), jobs=a.jobs)
     names = a.only or (TABLE if a.table else [c[0] for c in CONFIGS])
@@ -342,6 +377,7 @@ def main() -> int:
             loads.append(os.getloadavg()[0])
             row_s[name] = round(row_s.get(name, 0.0) + p["wall_s"])
             ev = p.pop("evidence", [])
+            model_counts(p, ev, DELTA_REID)
             evidence[(name, seq, p["id"])] = ev
             (cache / f"evidence-{name}-{seq}-{p['id']}.json").write_text(json.dumps(ev, default=float))
             (cache / f"result-{name}-{seq}-{p['id']}.json").write_text(json.dumps([fig, p], default=float))
