@@ -36,7 +36,8 @@ PROFILE = ROOT / "config" / "profiles" / "vtest-demo.yaml"
 RESULTS = ROOT / "bench" / "results"
 
 OFF = {"plausibility": False, "calibration": False, "handover_s": 0.0, "link_s": 0.0, "confirm_frames": 1,
-       "lost_after_s": 0.0, "track_min_frames": 1, "track_high_share": 0.0, "model_after_exit": True}
+       "lost_after_s": 0.0, "track_min_frames": 1, "track_high_share": 0.0, "model_after_exit": True,
+       "clear_candidate": False, "own_jump_ratio": 0.0}
 # (name, what it changes, reid overrides); "chosen" is the default config (config/default.yaml)
 CONFIGS = [
     ("chosen", "the defaults (all levers as chosen)", {}),
@@ -87,6 +88,8 @@ CONFIGS = [
      {"target": {"confirm_during_evidence": False}}),
     ("no-motion-in-grace", "chosen, no gate handover / tracklet link during the 1 s grace",
      {"target": {"motion_in_grace": False}}),
+    ("no-own-jump", "chosen, the target's own track matched again after a coast is trusted (own_jump_ratio 0: lane "
+     "15g's check off)", {"target": {"own_jump_ratio": 0.0}}),
     ("decision-before-15f", "chosen with the four 15f levers off (the decision as on main 6b5ec89)",
      {"target": {"clear_candidate": False, "track_calibration": False, "confirm_during_evidence": False,
                  "motion_in_grace": False}}),
@@ -95,7 +98,8 @@ CONFIGS = [
 # the default 0.75, then each lever of chosen off
 TABLE = ["chosen", "ocbp", "no-pseudo", "ocbp-no-pseudo", "delta-sim-0.5", "ocbp-delta-sim-0.5", "delta-sim-0.3",
          "ocbp-delta-sim-0.3", "model-after-exit", "no-track-evidence", "no-calibration", "no-overrule", "no-handover",
-         "no-link", "no-exit-rule", "no-plausibility", "no-centring", "confirm-1", "no-grace"]
+         "no-link", "no-exit-rule", "no-plausibility", "no-centring", "confirm-1", "no-grace", "no-clear-candidate",
+         "frame-calibration", "streak-after-evidence", "no-motion-in-grace", "no-own-jump"]
 KEYS = ("mean_success_rate", "mean_reid_success_rate", "wrong_reidentifications", "correct_reidentifications",
         "false_target_frames", "median_reacquire_s", "min_reid_success_rate_100", "returns",
         "returns_never_reacquired")
