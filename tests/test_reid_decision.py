@@ -173,6 +173,10 @@ def test_a_new_track_the_model_singles_out_from_its_birth_needs_only_the_confirm
     # born at the border (a newcomer walks in there): the full evidence
     sm = TargetStateMachine(settings(**fast))
     assert scored(sm, 9, 5.0, [0.99] * 12, lose_target(sm)) == 9
+    # the target was last seen at the border: no model re-identification, singled out or not
+    sm = TargetStateMachine(settings(**fast, exit_margin=0.02))
+    assert scored(sm, 9, 320.0, [0.99] * 12, lose_target(sm, last_x=2.0)) is None
+    assert sm.rejected == {"left_view": 12}
 
 
 def test_a_new_track_is_not_singled_out_when_another_candidate_scored_high_beside_it():
