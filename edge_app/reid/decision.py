@@ -34,7 +34,19 @@ then (the target is "not re-identified" rather than a guess). No threads.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Optional
+
+
+@dataclass
+class TrackScores:
+    """What the ledger keeps of one candidate track's scored frames."""
+    scored: int = 0            # frames the model scored it
+    high: int = 0              # of those, above delta_reid
+    last_tick: int = 0         # the ledger's frame count when it was last scored (eviction order)
+    margin_sum: float = 0.0    # calibration margins summed over the frames that had one
+    margins: int = 0           # frames with a calibration margin
+    shared_high: bool = False  # above delta_reid in a frame where another candidate was too
 
 
 class ScoreLedger:
@@ -43,9 +55,7 @@ class ScoreLedger:
     def __init__(self, ts, cap: int = 512):
         self.s = ts
         self.cap = cap
-        # id -> [scored frames, frames above delta_reid, last update, margins summed, frames with a margin,
-        #        scored above delta_reid in a frame where another candidate was too]
-        self._n: dict = {}
+        self._n: dict[int, TrackScores] = {}
         self._tick = 0
 
     def add(self, scores: dict, margins: Optional[dict] = None) -> None:
@@ -54,28 +64,28 @@ class ScoreLedger:
         self._tick += 1
         high = [i for i, s in scores.items() if float(s) > self.s.delta_reid]
         for i, s in scores.items():
-            rec = self._n.setdefault(i, [0, 0, 0, 0.0, 0, False])
-            rec[0] += 1
-            rec[1] += int(float(s) > self.s.delta_reid)
-            rec[2] = self._tick
-            rec[5] = rec[5] or (i in high and len(high) > 1)
+            rec = self._n.setdefault(i, TrackScores())
+            rec.scored += 1
+            rec.high += int(float(s) > self.s.delta_reid)
+            rec.last_tick = self._tick
+            rec.shared_high = rec.shared_high or (i in high and len(high) > 1)
             m = None if margins is None else margins.get(i)
             if m is not None:
-                rec[3] += float(m)
-                rec[4] += 1
+                rec.margin_sum += float(m)
+                rec.margins += 1
         if len(self._n) > self.cap:
-            for i in sorted(self._n, key=lambda k: self._n[k][2])[:len(self._n) - self.cap]:
+            for i in sorted(self._n, key=lambda k: self._n[k].last_tick)[:len(self._n) - self.cap]:
                 del self._n[i]
 
     def counts(self, track_id: int) -> tuple:
         """``(scored frames, frames above delta_reid)`` of ``track_id``."""
         n = self._n.get(track_id)
-        return (0, 0) if n is None else (n[0], n[1])
+        return (0, 0) if n is None else (n.scored, n.high)
 
     def mean_margin(self, track_id: int) -> Optional[float]:
         """Mean calibration margin of ``track_id``'s scored frames (None: none had a descriptor)."""
         n = self._n.get(track_id)
-        return None if n is None or not n[4] else n[3] / n[4]
+        return None if n is None or not n.margins else n.margin_sum / n.margins
 
     def consistent(self, track_id: int) -> bool:
         """Whether the track's scores so far make it the target (module doc)."""
@@ -85,7 +95,7 @@ class ScoreLedger:
     def unanimous(self, track_id: int) -> bool:
         """Scored, above delta_reid in every scored frame, and never beside another candidate that was."""
         n = self._n.get(track_id)
-        return n is not None and n[0] > 0 and n[1] == n[0] and not n[5]
+        return n is not None and n.scored > 0 and n.high == n.scored and not n.shared_high
 
 
 def singled_out(ledger: ScoreLedger, evidence, ts, track_id: int, birth) -> bool:
