@@ -72,17 +72,15 @@ def replay_identity(perceived: list, gt: dict, pid: int, fps: float, cfg, video=
     frame / track id plus the target stage's counters. ``video``: the sequence's video, read
     only when the tracker reads the image (the appearance tracker's colour part).
     ``tracked``: :func:`track_sequence`'s output for these frames and this tracker setting
-    (else the tracker runs here)."""
+    (else it is run here)."""
     from edge_app.runtime.reid_workers import TargetReID
-    from edge_app.tracking import make_tracker
 
     if cfg.reid.selection.mode != "none":   # the protocol selects the person (a profile may pick one at start)
         cfg = replace(cfg, reid=replace(cfg.reid, selection=replace(cfg.reid.selection, mode="none")))
-    if tracked is not None and len(tracked) != len(perceived):
+    if tracked is None:
+        tracked = track_sequence(perceived, fps, cfg, video)
+    elif len(tracked) != len(perceived):
         raise ValueError(f"tracked has {len(tracked)} frames, the perception {len(perceived)}")
-    tracker = make_tracker(cfg.tracking) if tracked is None else None
-    reads = tracker is not None and getattr(tracker, "reads_image", False)
-    images = _VideoImages(video) if video is not None and reads else None
     reid = TargetReID(cfg, embedder=None, start=False)
     outcomes, selected, who, owners = [], None, {}, {}
     prev_reids = 0
@@ -91,9 +89,8 @@ def replay_identity(perceived: list, gt: dict, pid: int, fps: float, cfg, video=
         shape = tuple(p["shape"])
         if blank is None or blank.shape != shape:
             blank = np.zeros(shape, np.uint8)  # the stage reads the image shape only (maps are given)
-        frame = Frame(index=p["frame"], t=p["frame"] / fps, bgr=blank if images is None else images.get(p["frame"]))
-        det = _detections(p)
-        tracks = tracker.update(det, frame) if tracked is None else tracked[k]
+        frame = Frame(index=p["frame"], t=p["frame"] / fps, bgr=blank)
+        tracks = tracked[k]
         g = gt.get(p["frame"] + 1, {})
         for tid, gid in match_boxes({t.id: np.asarray(t.box, np.float64) for t in tracks}, g).items():
             who[(frame.t, tid)] = gid
@@ -123,6 +120,4 @@ def replay_identity(perceived: list, gt: dict, pid: int, fps: float, cfg, video=
              "evidence": [[round(t, 3), who.get((t, i), 0), round(sc, 4), None if mg is None else round(mg, 4), pl]
                           for t, i, sc, mg, pl in reid.machine.log]}
     reid.close(0.0)
-    if images is not None:
-        images.close()
     return outcomes, extra
