@@ -100,25 +100,36 @@ def test_control_survives_any_message(service, batch):
     assert _send(ep, [b'{"cmd": "ping"}']) == {"ok": True, "pong": True}
 
 
+def _wait_applied(service, tid, timeout_s=2.0):
+    """Until a frame after set_target reports the selection: with ``tid``, or lost (its track ended)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        target = service.last_result["target"] or {}
+        if target.get("id") == tid or target.get("state") == "lost":
+            return
+        time.sleep(0.02)
+
+
 def test_after_the_fuzz_every_command_still_works_and_the_socket_was_never_rebuilt(service):
     ep = service.control.endpoint
     assert control_request(ep, "ping", 15) == {"ok": True, "pong": True}
     # the fake people jump back every 30 frames and their new tracks are tentative for a few
     # frames: ask until a snapshot has a confirmed person, and select it again if its track
-    # ended between the snapshot and the request (set_target then answers not ok)
+    # ended between the snapshot and the request (set_target then answers not ok) or between
+    # the request and the next frame (the target is then reported lost, never with that id)
     end = time.monotonic() + 15
-    reply = {"ok": False}
-    while not reply["ok"] and time.monotonic() < end:
-        ids = control_request(ep, "status", 15)["status"]["person_ids"]
-        if ids:
-            tid = ids[0]
-            reply = control_request(ep, "set_target", 15, id=tid)
-        else:
-            time.sleep(0.05)
-    assert reply["ok"], reply
-    end = time.monotonic() + 15
-    while time.monotonic() < end and (service.last_result["target"] or {}).get("id") != tid:
+    reply, tid = {"ok": False}, None
+    while time.monotonic() < end and not (reply["ok"] and (service.last_result["target"] or {}).get("id") == tid):
+        if not reply["ok"] or (tid is not None and (service.last_result["target"] or {}).get("state") == "lost"):
+            ids = control_request(ep, "status", 15)["status"]["person_ids"]
+            if ids:
+                tid = ids[0]
+                reply = control_request(ep, "set_target", 15, id=tid)
+                if reply["ok"]:
+                    _wait_applied(service, tid)
+                continue
         time.sleep(0.05)
+    assert reply["ok"], reply
     assert service.last_result["target"]["id"] == tid
     assert control_request(ep, "clear_target", 15)["ok"]
     st_ = control_request(ep, "status", 15)["status"]
