@@ -10,12 +10,16 @@
    blocks interleaved; the loop runs the real detector session when it was exported,
    else the embedder.
 
-Usage: python bench/reid.py [--models models] [--quick]
+   Three conditions: workers idle; busy without the idle gate; busy with it (the default,
+   runtime/idle_gate.py: the workers start work only in the loop's idle window).
+
+Usage: python bench/reid.py [--models models] [--quick] [--loop-only] [--frames 30] [--blocks 3]
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -127,14 +131,12 @@ def scoring_time(cfg, models, n) -> dict:
     return out
 
 
-def main_loop_p95(cfg, models, emb, frames_per_block, blocks) -> dict:
-    """Frame compute time of an emulated 5 Hz main loop, TargetReID workers idle vs busy."""
+def _loop_work(cfg, models, emb):
+    """The emulated loop's step: the detector's onnxruntime run (when exported) + the embedder."""
     import cv2
 
     from edge_app.inference.manifest import load_manifest
     from edge_app.inference.session import create_session
-    from edge_app.runtime.reid_workers import Job, PersonView, TargetReID
-    from edge_app.types import Frame, Track
     from export.weights import wheel_member
 
     bgr = cv2.imdecode(np.frombuffer(wheel_member("ultralytics==8.4.190", "ultralytics/assets/bus.jpg",
@@ -147,46 +149,98 @@ def main_loop_p95(cfg, models, emb, frames_per_block, blocks) -> dict:
         blob = cv2.resize(bgr, (size, size))[:, :, ::-1].transpose(2, 0, 1)[None].astype(np.float32) / 255.0
         feed = {det.get_inputs()[0].name: np.ascontiguousarray(blob)}
     boxes = np.array([[50, 400, 245, 905], [220, 405, 345, 860], [665, 380, 810, 880], [0, 550, 70, 875]], np.float32)
-    rng = np.random.default_rng(0)
 
     def frame_work():
         if det is not None:
             det.run(None, feed)
         return emb.embed(bgr, boxes, want_maps=True)
 
-    rcfg = config_from_dict({"reid": {"target": {"min_train_steps": 10, "min_positives": 1}}})
-    results = {"idle": [], "busy": []}
-    for b in range(blocks):
-        for cond in ("idle", "busy"):
-            reid = TargetReID(rcfg, embedder=None, models_dir=None)
-            tracks = [Track(id=i + 1, box=boxes[i], score=0.9, det_index=i) for i in range(4)]
-            if cond == "busy":
-                reid.update(Frame(0, 0.0, bgr), tracks, frame_work()[1])
-                reid.select(1)
-            period = 1.0 / cfg.runtime.rate_hz
-            for k in range(frames_per_block):
-                t0 = time.perf_counter()
-                _, maps = frame_work()
-                reid.update(Frame(k + 1, (k + 1) * period, bgr), tracks, maps)
-                if cond == "busy":  # keep the scorer busy too: 10 candidates a frame
-                    views = tuple(PersonView(100 + j, boxes[j % 4].astype(np.float64), None,
-                                             maps[j % 4] + rng.normal(0, 0.01, maps[0].shape).astype(np.float32))
-                                  for j in range(10))
-                    reid.score_jobs.put(Job(reid.machine.generation, k, time.monotonic(), bgr.shape, views))
-                dt = time.perf_counter() - t0
-                results[cond].append(dt * 1000.0)
-                time.sleep(max(period - dt, 0.0))
-            st = reid.stats()
-            if cond == "busy":
-                results.setdefault("busy_stats", []).append({"train_steps": st["train_status"]["steps"],
-                                                             "reid_runs": st["reid_ms"]["n"],
-                                                             "train_steps_per_s": st["train_steps_per_s"]})
-            reid.close()
-    idle, busy = results["idle"], results["busy"]
-    return {"loop": "detector + embedder" if det is not None else "embedder only", "frames_each": len(idle),
-            "idle_p50_ms": pct(idle, 50), "idle_p95_ms": pct(idle, 95), "busy_p50_ms": pct(busy, 50),
-            "busy_p95_ms": pct(busy, 95), "p95_ratio_busy_over_idle": pct(busy, 95) / pct(idle, 95),
-            "goal_ratio": 1.10, "busy_worker_stats": results["busy_stats"]}
+    return frame_work, bgr, boxes, det is not None
+
+
+LOOP_CONDITIONS = {"idle": None, "busy, gate off": False, "busy, gate on": True}
+
+
+def _loop_block(cfg, work, cond: str, frames: int, rng) -> tuple:
+    """One block of the 5 Hz loop: step times (ms) and, busy, the workers' figures. Busy: the
+    target selected (a training sample a frame) and a scoring job of 10 candidates a frame; with
+    the gate on, the loop closes it for its step and opens it until the next tick, as
+    runtime/pipeline.py does."""
+    from edge_app.runtime.reid_workers import Job, PersonView, TargetReID
+    from edge_app.types import Frame, Track
+
+    frame_work, bgr, boxes, _ = work
+    gated = LOOP_CONDITIONS[cond]
+    rcfg = config_from_dict({"reid": {"target": {"min_train_steps": 10, "min_positives": 1}},
+                             "runtime": {"idle_gate": bool(gated)}})
+    reid = TargetReID(rcfg, embedder=None, models_dir=None)
+    gate = reid.idle_gate
+    tracks = [Track(id=i + 1, box=boxes[i], score=0.9, det_index=i) for i in range(4)]
+    if gated is not None:
+        reid.update(Frame(0, 0.0, bgr), tracks, frame_work()[1])
+        reid.select(1)
+    period = 1.0 / cfg.runtime.rate_hz
+    ms, draw_ms = [], []
+    for k in range(frames):
+        # the candidates' noise is drawn before the step (the live loop copies its maps, no draw)
+        t_draw = time.perf_counter()
+        noise = [rng.normal(0, 0.01, (1280, 8, 4)).astype(np.float32) for _ in range(10)]
+        draw_ms.append((time.perf_counter() - t_draw) * 1000.0)
+        if gate is not None:
+            gate.close()
+        t0 = time.perf_counter()
+        _, maps = frame_work()
+        reid.update(Frame(k + 1, (k + 1) * period, bgr), tracks, maps)
+        if gated is not None:   # keep the scorer busy too: 10 candidates a frame
+            views = tuple(PersonView(100 + j, boxes[j % 4].astype(np.float64), None, maps[j % 4] + noise[j])
+                          for j in range(10))
+            reid.score_jobs.put(Job(reid.machine.generation, k + 1, time.monotonic(), bgr.shape, views))
+        dt = time.perf_counter() - t0
+        ms.append(dt * 1000.0)
+        if gate is not None and dt < period:
+            gate.open_for(period - dt)
+        time.sleep(max(period - dt, 0.0))
+    st = reid.stats()
+    reid.close()
+    if gated is None:
+        return ms, None, draw_ms
+    return ms, {"train_steps": st["train_status"]["steps"], "reid_runs": st["reid_ms"]["n"],
+                "train_steps_per_s": st["train_steps_per_s"], "model_ready": st["model_ready"],
+                "reid_age_frames_max": st["reid_age_frames"].get("max"),
+                "reid_age_frames_p50": st["reid_age_frames"].get("p50"),
+                "reid_ready_ms_p50": st["reid_ready_ms"].get("p50"), "reid_ready_ms_p95": st["reid_ready_ms"].get("p95"),
+                "train_ms_p95": st["train_ms"].get("p95"), "reid_ms_p95": st["reid_ms"].get("p95"),
+                "idle_gate": st["idle_gate"]}, draw_ms
+
+
+def main_loop_p95(cfg, models, emb, frames_per_block, blocks) -> dict:
+    """Frame compute time of an emulated 5 Hz main loop: workers idle, busy without the idle
+    gate, busy with it; blocks interleaved in one run."""
+    work = _loop_work(cfg, models, emb)
+    rng = np.random.default_rng(0)
+    ms = {c: [] for c in LOOP_CONDITIONS}
+    stats = {c: [] for c in LOOP_CONDITIONS if LOOP_CONDITIONS[c] is not None}
+    draw = []
+    load = [os.getloadavg()[0]]
+    for _ in range(blocks):
+        for cond in LOOP_CONDITIONS:
+            m, st, d = _loop_block(cfg, work, cond, frames_per_block, rng)
+            ms[cond] += m
+            draw += d
+            if st is not None:
+                stats[cond].append(st)
+            print(f"  {cond:<16} block p95 {pct(m, 95):.1f} ms", flush=True)
+        load.append(os.getloadavg()[0])
+    idle95 = pct(ms["idle"], 95)
+    conds = {c: {"p50_ms": pct(v, 50), "p95_ms": pct(v, 95), "mean_ms": float(np.mean(v)),
+                 "p95_over_idle": pct(v, 95) / idle95} for c, v in ms.items()}
+    on, off = conds["busy, gate on"], conds["busy, gate off"]
+    return {"loop": "detector + embedder" if work[3] else "embedder only", "frames_each": len(ms["idle"]),
+            "blocks": blocks, "conditions": conds, "idle_p50_ms": conds["idle"]["p50_ms"], "idle_p95_ms": idle95,
+            "busy_p50_ms": on["p50_ms"], "busy_p95_ms": on["p95_ms"], "p95_ratio_busy_over_idle": on["p95_over_idle"],
+            "busy_ungated_p95_ms": off["p95_ms"], "p95_ratio_ungated": off["p95_over_idle"],
+            "goal_ratio": 1.10, "busy_worker_stats": stats, "noise_draw_ms_p50": pct(draw, 50),
+            "load_1min": [min(load), max(load)]}
 
 
 def write_md(fig: dict, path: Path) -> None:
@@ -208,9 +262,28 @@ def write_md(fig: dict, path: Path) -> None:
           f"(p95 {s['onnxruntime']['total_p95_ms']:.2f}); part features alone {s['numpy']['parts_p50_ms']:.2f} ms; "
           f"goal <= 30 ms (OCBP: 282-654 ms). Faster here: **{s['faster']}** "
           f"(onnxruntime/numpy = {s['ratio_onnxruntime_over_numpy']:.2f}).",
-          f"- main loop ({m['loop']}, 5 Hz, {m['frames_each']} frames each, blocks interleaved): "
-          f"idle p95 {m['idle_p95_ms']:.1f} ms, both workers busy p95 {m['busy_p95_ms']:.1f} ms, "
-          f"ratio {m['p95_ratio_busy_over_idle']:.3f} (goal <= 1.10)", ""]
+          f"- main loop ({m['loop']}, 5 Hz, {m['frames_each']} frames each, {m['blocks']} blocks interleaved, "
+          f"load {m['load_1min'][0]:.1f}-{m['load_1min'][1]:.1f}): idle p95 {m['idle_p95_ms']:.1f} ms; both workers "
+          f"busy with the idle gate (runtime.idle_gate, the default) p95 {m['busy_p95_ms']:.1f} ms, ratio "
+          f"**{m['p95_ratio_busy_over_idle']:.3f}** (goal <= 1.10); without the gate p95 "
+          f"{m['busy_ungated_p95_ms']:.1f} ms, ratio {m['p95_ratio_ungated']:.3f}", ""]
+    L += ["| workers | p50 ms | p95 ms | mean ms | p95 / idle | training steps/s | re-ID result ready after "
+          "submit p50 / p95 ms | result used frames after its frame (max) | units forced (train / score) |",
+          "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for c, r in m["conditions"].items():
+        w = m["busy_worker_stats"].get(c) or []
+        if w:
+            forced = (sum(x["idle_gate"]["train"].get("forced", 0) for x in w),
+                      sum(x["idle_gate"]["score"].get("forced", 0) for x in w))
+            extra = (f"{np.mean([x['train_steps_per_s'] for x in w]):.1f} | "
+                     f"{np.mean([x['reid_ready_ms_p50'] or 0 for x in w]):.1f} / "
+                     f"{max(x['reid_ready_ms_p95'] or 0 for x in w):.1f} | "
+                     f"{max(x['reid_age_frames_max'] or 0 for x in w):.0f} | {forced[0]} / {forced[1]}")
+        else:
+            extra = "- | - | - | -"
+        L.append(f"| {c} | {r['p50_ms']:.1f} | {r['p95_ms']:.1f} | {r['mean_ms']:.1f} | {r['p95_over_idle']:.3f} | {extra} |")
+    L += ["", f"The candidates' noise of the busy blocks is drawn before each step (p50 {m['noise_draw_ms_p50']:.1f} ms "
+          "a frame; the live loop copies its maps and draws nothing).", ""]
     path.write_text("\n".join(L) + "\n")
 
 
@@ -218,6 +291,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--models", default=str(ROOT / "models"))
     ap.add_argument("--quick", action="store_true", help="fewer seeds and frames")
+    ap.add_argument("--loop-only", action="store_true", help="only the main-loop figure, printed (nothing written)")
+    ap.add_argument("--frames", type=int, default=30, help="main loop: frames per block and condition")
+    ap.add_argument("--blocks", type=int, default=3, help="main loop: blocks of the three conditions")
     args = ap.parse_args(argv)
     cfg = load_config()
     models = Path(args.models)
@@ -227,14 +303,20 @@ def main(argv=None) -> int:
     emb = Embedder(models, cfg.embedder, cfg.inference)
     seeds = {"default (300 steps)": [0] if args.quick else [0, 1, 2],
              "short (30 steps, 1 per sample)": [0, 1] if args.quick else [0, 1, 2, 3, 4]}
-    fig = {"machine": f"{platform.processor() or platform.machine()}, {__import__('os').cpu_count()} cores"}
+    fig = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"}
+    if args.loop_only:
+        m = main_loop_p95(cfg, models, emb, args.frames, args.blocks)
+        print(json.dumps(m, indent=2))
+        print(f"p95 ratio: gate on {m['p95_ratio_busy_over_idle']:.3f}, gate off {m['p95_ratio_ungated']:.3f}")
+        return 0
     print("ablation (ccf):", flush=True)
     fig["ablation"] = ablation(emb, cfg, seeds)
     fig["train_step"] = train_step_time(cfg, 100 if args.quick else 300)
     print("train step", fig["train_step"], flush=True)
     fig["scoring_10"] = scoring_time(cfg, models, 30 if args.quick else 100)
     print("scoring", fig["scoring_10"], flush=True)
-    fig["main_loop"] = main_loop_p95(cfg, models, emb, 15 if args.quick else 25, 2)
+    fig["main_loop"] = main_loop_p95(cfg, models, emb, 15 if args.quick else args.frames,
+                                     2 if args.quick else args.blocks)
     print("main loop", fig["main_loop"], flush=True)
     fig["runtime_scorer"] = cfg.reid.workers.scorer
     out = ROOT / "bench" / "results"

@@ -89,6 +89,8 @@ class FramePolicy:
         next_tick += period
         now = self.clock.monotonic()
         if next_tick < now:
-            return now  # overran: start the next frame now, never in a burst
+            return now  # overran: start the next frame now, never in a burst (no idle window)
+        if self.idle_gate is not None:
+            self.idle_gate.open_for(next_tick - now)
         self._sleep_until(next_tick, stop)
         return next_tick

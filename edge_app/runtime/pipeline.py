@@ -11,7 +11,8 @@ Two frame policies (``runtime.realtime``):
   the source's clock (``realtime_lag_s``).
 A frame whose work (capture read + stages + publish) exceeds the period is a deadline
 miss. Re-ID and training run in the target's worker threads, outputs in their own threads:
-the loop never waits on either. Control requests are answered by the loop between frames.
+the loop never waits on either. A paced loop lets the re-ID workers start work only in its
+idle window, between the end of a step and the next tick (runtime/idle_gate.py). Control requests are answered by the loop between frames.
 
 The pieces live in their own modules: what runs (runtime/stages.py: RunRequest, Stages,
 build_stages, ManualTarget), the control queue (runtime/control_queue.py), the frame policies
@@ -63,6 +64,8 @@ class Pipeline(FramePolicy, RunReport):
         self.notifier = notifier
         rt = cfg.runtime.realtime
         self.realtime = bool(source.is_live) if rt == "auto" else bool(rt)
+        # a paced loop offers the re-ID workers its idle window (runtime/idle_gate.py)
+        self.idle_gate = getattr(stages.target, "idle_gate", None) if self.realtime or self.rt.pace_ordered else None
         self.timing = RunTiming(self.rt.rate_hz, self.rt.timing_window, clock=clock.monotonic)
         self.sw = Stopwatch(self.timing, perf=clock.perf)
         self._requests = ControlQueue()
@@ -309,6 +312,8 @@ class Pipeline(FramePolicy, RunReport):
                 frame = self._next_frame(stop)
                 if frame is None:
                     break
+                if self.idle_gate is not None:
+                    self.idle_gate.close()    # the step has the cores until _pace opens it
                 self._process(frame, (self.clock.perf() - t0) * 1000.0, not self.realtime)
                 bar.update()
                 warm_left = self._count_warmup(warm_left)

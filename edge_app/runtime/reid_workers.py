@@ -15,7 +15,6 @@ import dataclasses
 import logging
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
@@ -27,56 +26,13 @@ from edge_app.reid.ocbp import OnlineTrainer, OnnxScorer, Weights
 from edge_app.reid.parts import finite_sample, part_features
 from edge_app.reid.target import LOST, TargetSelectionError, TargetStateMachine  # noqa: F401 (re-export)
 from edge_app.reid.target_filter import TargetFilter
+from edge_app.runtime.idle_gate import IdleGate
+from edge_app.runtime.reid_jobs import Job, PersonView, _TrainState, track_lifetime_s  # noqa: F401 (re-export)
 from edge_app.runtime.worker_threads import BoundedQueue, Mailbox, Worker, cap_blas_threads
 from edge_app.types import Frame, TargetState
 
 log = logging.getLogger(__name__)
 TIMINGS_KEPT = 200
-
-
-@dataclass(frozen=True)
-class PersonView:
-    """What a worker needs to compute one person's parts (arrays are private copies)."""
-
-    track_id: int
-    box: np.ndarray
-    keypoints: Optional[np.ndarray]
-    feature_map: Optional[np.ndarray]   # [C, h, w]; None: the worker embeds from ``bgr``
-
-
-@dataclass(frozen=True)
-class Job:
-    generation: int
-    frame: int
-    t_submit: float
-    image_shape: tuple
-    people: tuple
-    positive: bool = False
-    bgr: Optional[np.ndarray] = None
-
-
-@dataclass
-class _TrainState:
-    """What the trainer owns for the current generation."""
-
-    generation: Optional[int] = None
-    memory: Optional[MemoryManager] = None
-    trainer: Optional[OnlineTrainer] = None
-    pending: int = 0
-    seen: int = 0
-
-
-
-
-def track_lifetime_s(tracking) -> float:
-    """How long the configured tracker keeps a track that finds no detection (s)."""
-    sec = getattr(tracking, tracking.tracker, None)
-    for key in ("max_age_s", "max_lost_s"):
-        if hasattr(sec, key):
-            return float(getattr(sec, key))
-    if hasattr(sec, "max_age"):             # SORT: frames; one loop period each
-        return float(sec.max_age) * float(getattr(sec, "frame_period_s", 0.2))
-    return 0.0
 
 
 class TargetReID:
@@ -98,7 +54,9 @@ class TargetReID:
         self.counters = collections.Counter()
         self.train_ms = collections.deque(maxlen=TIMINGS_KEPT)
         self.reid_ms = collections.deque(maxlen=TIMINGS_KEPT)
-        self.reid_lag_ms = collections.deque(maxlen=TIMINGS_KEPT)
+        self.reid_lag_ms = collections.deque(maxlen=TIMINGS_KEPT)      # job submitted -> result applied
+        self.reid_ready_ms = collections.deque(maxlen=TIMINGS_KEPT)    # job submitted -> result ready
+        self.reid_age_frames = collections.deque(maxlen=TIMINGS_KEPT)  # frames from the job to its use
         self._step_times = collections.deque(maxlen=TIMINGS_KEPT)
         self._last_tracks: list = []
         self._measured_t: Optional[float] = None
@@ -107,7 +65,11 @@ class TargetReID:
         self._started = start
         if self.s.workers.scorer == "onnxruntime":
             self._onnx = self._onnx_scorer(models_dir)
-        nice = self.cfg.runtime.background_nice
+        rt = self.cfg.runtime
+        # open until a paced scheduler uses it (pipeline.py): replay and tests run ungated
+        self.gate = IdleGate(rt.idle_gate_max_wait_s, rt.idle_gate_min_share, rt.idle_gate_margin)
+        self._train_ticket, self._score_ticket = self.gate.ticket(), self.gate.ticket()
+        nice = rt.background_nice
         self.trainer_worker = Worker("reid-train", self._train_loop, self.s.workers.restart_backoff_s, nice)
         self.scorer_worker = Worker("reid-score", self._score_loop, self.s.workers.restart_backoff_s, nice)
         if start:
@@ -143,6 +105,11 @@ class TargetReID:
             self.filter.reset()
             self._measured_t = None
 
+    @property
+    def idle_gate(self) -> Optional[IdleGate]:
+        """The gate a paced scheduler closes during its step (None: threads off or gate off)."""
+        return self.gate if self._started and self.cfg.runtime.idle_gate else None
+
     def model_ready(self) -> bool:
         w = self._weights
         st = self._train_status
@@ -174,8 +141,9 @@ class TargetReID:
             pose = None if robot_pose is None or pose_stale else pose_from_message(robot_pose)
             in_map = self._in_map(tracks, pose, pose_stale)
             if res is not None:
-                gen, t_submit, scores = res
+                gen, t_submit, scores, job_frame = res
                 self.reid_lag_ms.append((time.monotonic() - t_submit) * 1000.0)
+                self.reid_age_frames.append(frame.index - job_frame)
                 m.apply_scores(gen, scores, in_map, descriptors, t=frame.t)
             plan = m.step(in_map, frame.bgr.shape, self.model_ready(), t=frame.t, descriptors=descriptors,
                           workers_ok=not self._degraded(), boxes=boxes, camera_tracks=tracks)
@@ -323,11 +291,20 @@ class TargetReID:
         cap_blas_threads(self.s.workers.blas_threads)
         st = _TrainState()
         min_dt = 1.0 / self.s.workers.max_train_hz
+        ticket = self._train_ticket
         while not stop.is_set():
-            self._train_ingest(st, self.samples.drain(timeout=0.05 if st.pending == 0 else None))
+            jobs = self.samples.drain(timeout=0.05 if st.pending == 0 else None)
             if st.memory is not None and st.generation != self.machine.generation:
                 self._forget(st)
+            if not jobs and (st.pending <= 0 or st.trainer is None):
+                continue
+            admission = ticket.wait(stop)     # one unit: the new samples' parts and one step
+            if admission is None:
+                return
+            t0 = time.perf_counter()
+            self._train_ingest(st, jobs)
             dt = self._train_one(st)
+            ticket.done(admission, time.perf_counter() - t0)
             if dt is not None and dt < min_dt:
                 stop.wait(min_dt - dt)
 
@@ -346,14 +323,23 @@ class TargetReID:
         probs = self._onnx.score(w, feats, vis) if self._onnx is not None else w.score(feats, vis)
         self.reid_ms.append((time.perf_counter() - t0) * 1000.0)
         # the lag is measured from the job's submission (monotonic clock)
-        self.results.put((job.generation, job.t_submit, {i: float(p) for i, p in zip(ids, probs)}))
+        self.reid_ready_ms.append((time.monotonic() - job.t_submit) * 1000.0)
+        self.results.put((job.generation, job.t_submit, {i: float(p) for i, p in zip(ids, probs)}, job.frame))
 
     def _score_loop(self, stop: threading.Event) -> None:
         cap_blas_threads(self.s.workers.blas_threads)
+        ticket = self._score_ticket
         while not stop.is_set():
             job = self.score_jobs.take(timeout=0.05)
-            if job is not None:
-                self._score_job(job)
+            if job is None:
+                continue
+            admission = ticket.wait(stop)
+            if admission is None:
+                return
+            job = self.score_jobs.take() or job    # a newer frame's job came while it waited
+            t0 = time.perf_counter()
+            self._score_job(job)
+            ticket.done(admission, time.perf_counter() - t0)
 
     def run_workers_once(self) -> int:
         """Replay (no threads, ``start=False``): what the workers do between two loop frames
@@ -392,6 +378,11 @@ class TargetReID:
             "degraded": self._degraded(),
             "train_ms": summary(self.train_ms), "reid_ms": summary(self.reid_ms),
             "reid_lag_ms": summary(self.reid_lag_ms), "train_steps_per_s": rate,
+            "reid_ready_ms": summary(self.reid_ready_ms), "reid_age_frames": summary(self.reid_age_frames),
+            "idle_gate": {"scheduled": self.gate.scheduled, "windows": self.gate.windows,
+                          "train": dict(self._train_ticket.counts), "score": dict(self._score_ticket.counts),
+                          "train_unit_p95_ms": self._train_ticket.estimate() * 1000.0,
+                          "score_unit_p95_ms": self._score_ticket.estimate() * 1000.0},
             "train_status": dict(self._train_status),
             "workers": {w.name: {"alive": w.alive, "restarts": w.restarts, "last_error": w.last_error}
                         for w in (self.trainer_worker, self.scorer_worker)},
@@ -403,6 +394,7 @@ class TargetReID:
     def close(self, timeout: float = 2.0) -> None:
         for w in (self.trainer_worker, self.scorer_worker):
             w.stop.set()
+        self.gate.open()   # wakes a worker held at the gate
         end = time.monotonic() + timeout
         for w in (self.trainer_worker, self.scorer_worker):
             if w.thread is not None:

@@ -54,6 +54,18 @@ class RuntimeSettings:
                                  "the same priority): on a small CPU the kernel then gives the loop's "
                                  "detector and embedder the cores first and the queues absorb the rest",
                                  min=0, max=19, source="ours")
+    idle_gate: bool = param(True, "a paced loop lets the re-ID workers start a unit of work (a training "
+                            "step, a scoring job) only in its idle window, after the step and before "
+                            "the next tick, so the step shares neither the cores nor the interpreter "
+                            "with them (runtime/idle_gate.py); an unpaced loop never closes it", source="ours")
+    idle_gate_margin: float = param(1.5, "a unit starts only when this times its recent p95 duration is "
+                                    "left of the window", min=1.0, source="ours")
+    idle_gate_max_wait_s: float = param(1.0, "a worker held this long at the gate with work in hand "
+                                        "runs a unit anyway (the loop overran: no idle window)",
+                                        min=0.0, source="ours (5 loop periods at 5 Hz)")
+    idle_gate_min_share: float = param(0.2, "after such a forced unit, while no window comes, a worker "
+                                       "may use this share of the time (a unit, then a pause)",
+                                       min=0.0, max=1.0, source="ours")
     timing_window: int = param(20000, "latest samples per stage kept for percentiles "
                                "(n, mean, std, min, max cover the whole run)", min=10,
                                source="chosen here (> 1 h at 5 Hz)")
