@@ -114,9 +114,11 @@ class RunReport:
             # how far the workers trail the loop: re-ID result age, pending training samples,
             # and the deepest output queue (frames)
             "worker_queue_lag": {"reid_lag_ms_p95": lag.get("p95"),
+                                 "reid_age_frames_max": (workers.get("reid_age_frames") or {}).get("max"),
                                  "train_samples_pending": queues.get("samples_pending"),
                                  "output_frames_pending": workers.get("output_queue_lag", 0)},
             "train_steps_per_s": workers.get("train_steps_per_s"),
+            "idle_gate": workers.get("idle_gate"),   # units run in the loop's idle window / forced
             "outputs": {o.name: o.stats() for o in self.outputs},
             "rss_mb_start": round(self.rss_start, 1),
             "rss_mb": round(rss_mb(), 1),
