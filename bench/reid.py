@@ -180,7 +180,7 @@ def _loop_block(cfg, work, cond: str, frames: int, rng) -> tuple:
         reid.update(Frame(0, 0.0, bgr), tracks, frame_work()[1])
         reid.select(1)
     period = 1.0 / cfg.runtime.rate_hz
-    ms, draw_ms = [], []
+    ms, draw_ms, main_reid_ms = [], [], []
     for k in range(frames):
         # the candidates' noise is drawn before the step (the live loop copies its maps, no draw)
         t_draw = time.perf_counter()
@@ -190,6 +190,7 @@ def _loop_block(cfg, work, cond: str, frames: int, rng) -> tuple:
             gate.close()
         t0 = time.perf_counter()
         _, maps = frame_work()
+        t_reid = time.perf_counter()
         reid.update(Frame(k + 1, (k + 1) * period, bgr), tracks, maps)
         if gated is not None:   # keep the scorer busy too: 10 candidates a frame
             views = tuple(PersonView(100 + j, boxes[j % 4].astype(np.float64), None, maps[j % 4] + noise[j])
@@ -197,6 +198,7 @@ def _loop_block(cfg, work, cond: str, frames: int, rng) -> tuple:
             reid.score_jobs.put(Job(reid.machine.generation, k + 1, time.monotonic(), bgr.shape, views))
         dt = time.perf_counter() - t0
         ms.append(dt * 1000.0)
+        main_reid_ms.append((time.perf_counter() - t_reid) * 1000.0)
         if gate is not None and dt < period:
             gate.open_for(period - dt)
         time.sleep(max(period - dt, 0.0))
@@ -204,7 +206,8 @@ def _loop_block(cfg, work, cond: str, frames: int, rng) -> tuple:
     reid.close()
     if gated is None:
         return ms, None, draw_ms
-    return ms, {"train_steps": st["train_status"]["steps"], "reid_runs": st["reid_ms"]["n"],
+    return ms, {"main_thread_reid_ms_p50": pct(main_reid_ms, 50), "main_thread_reid_ms_p95": pct(main_reid_ms, 95),
+                "train_steps": st["train_status"]["steps"], "reid_runs": st["reid_ms"]["n"],
                 "train_steps_per_s": st["train_steps_per_s"], "model_ready": st["model_ready"],
                 "reid_age_frames_max": st["reid_age_frames"].get("max"),
                 "reid_age_frames_p50": st["reid_age_frames"].get("p50"),
@@ -245,7 +248,8 @@ def main_loop_p95(cfg, models, emb, frames_per_block, blocks) -> dict:
 
 def write_md(fig: dict, path: Path) -> None:
     L = ["# Target re-ID (OCBP) benchmark", "",
-         f"Machine: {fig['machine']}. One run of `python bench/reid.py`; all figures from that run.", "",
+         f"Machine: {fig['machine']}. One run of `python bench/reid.py` on {fig.get('commit', '?')}; all figures "
+         "from that run.", "",
          "## Ablation on the ccf protocol (4 positives + 8 negatives, delta_ReID 0.8)", "",
          "| budget | variant | seeds | accuracy | correct per seed | min pos score | max neg score | pos/neg stored |",
          "| --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -282,6 +286,11 @@ def write_md(fig: dict, path: Path) -> None:
         else:
             extra = "- | - | - | -"
         L.append(f"| {c} | {r['p50_ms']:.1f} | {r['p95_ms']:.1f} | {r['mean_ms']:.1f} | {r['p95_over_idle']:.3f} | {extra} |")
+    on = m["busy_worker_stats"].get("busy, gate on") or []
+    if on:
+        L += ["", f"Busy, the loop's own re-ID work inside the step (TargetReID.update with the target "
+              f"selected, and the 10-candidate job) takes p50 {np.mean([x['main_thread_reid_ms_p50'] for x in on]):.1f} ms "
+              f"(p95 {max(x['main_thread_reid_ms_p95'] for x in on):.1f}): the gate cannot take that out of the step."]
     L += ["", f"The candidates' noise of the busy blocks is drawn before each step (p50 {m['noise_draw_ms_p50']:.1f} ms "
           "a frame; the live loop copies its maps and draws nothing).", ""]
     path.write_text("\n".join(L) + "\n")
@@ -304,6 +313,9 @@ def main(argv=None) -> int:
     seeds = {"default (300 steps)": [0] if args.quick else [0, 1, 2],
              "short (30 steps, 1 per sample)": [0, 1] if args.quick else [0, 1, 2, 3, 4]}
     fig = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"}
+    import subprocess
+    fig["commit"] = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                                   text=True).stdout.strip() or "?"
     if args.loop_only:
         m = main_loop_p95(cfg, models, emb, args.frames, args.blocks)
         print(json.dumps(m, indent=2))

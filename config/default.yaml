@@ -313,7 +313,7 @@ runtime:
   background_nice: 0  # the output writers (video encoder, files, streams) and the re-ID workers run this much nicer than the loop (Linux thread nice; 0 = the same priority): on a small CPU the kernel then gives the loop's detector and embedder the cores first and the queues absorb the rest [source: ours]
   idle_gate: true  # a paced loop lets the re-ID workers start a unit of work (a training step, a scoring job) only in its idle window, after the step and before the next tick, so the step shares neither the cores nor the interpreter with them (runtime/idle_gate.py); an unpaced loop never closes it [source: ours]
   idle_gate_margin: 1.5  # a unit starts only when this times its recent p95 duration is left of the window [source: ours]
-  idle_gate_max_wait_s: 1.0  # a worker held this long at the gate with work in hand runs a unit anyway (the loop overran: no idle window) [source: ours (5 loop periods at 5 Hz)]
+  idle_gate_max_wait_s: 0.5  # a worker held this long at the gate with work in hand runs a unit anyway (the loop overran: no idle window) [source: ours (2.5 loop periods at 5 Hz)]
   idle_gate_min_share: 0.2  # after such a forced unit, while no window comes, a worker may use this share of the time (a unit, then a pause) [source: ours]
   timing_window: 20000  # latest samples per stage kept for percentiles (n, mean, std, min, max cover the whole run) [source: chosen here (> 1 h at 5 Hz)]
   frame_wait_s: 1.0  # realtime: how long one wait for a new frame lasts before the loop checks for stop and logs a stall

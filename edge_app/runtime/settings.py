@@ -60,9 +60,9 @@ class RuntimeSettings:
                             "with them (runtime/idle_gate.py); an unpaced loop never closes it", source="ours")
     idle_gate_margin: float = param(1.5, "a unit starts only when this times its recent p95 duration is "
                                     "left of the window", min=1.0, source="ours")
-    idle_gate_max_wait_s: float = param(1.0, "a worker held this long at the gate with work in hand "
+    idle_gate_max_wait_s: float = param(0.5, "a worker held this long at the gate with work in hand "
                                         "runs a unit anyway (the loop overran: no idle window)",
-                                        min=0.0, source="ours (5 loop periods at 5 Hz)")
+                                        min=0.0, source="ours (2.5 loop periods at 5 Hz)")
     idle_gate_min_share: float = param(0.2, "after such a forced unit, while no window comes, a worker "
                                        "may use this share of the time (a unit, then a pause)",
                                        min=0.0, max=1.0, source="ours")
