@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import threading
 import platform
 import sys
 import time
@@ -131,6 +132,16 @@ def scoring_time(cfg, models, n) -> dict:
     return out
 
 
+def _thread_sched(tid) -> tuple:
+    """(on-CPU s, runnable s) of one thread of this process (Linux /proc; zeros elsewhere)."""
+    try:
+        with open(f"/proc/self/task/{tid}/schedstat") as f:
+            cpu, runq, _ = (int(x) for x in f.read().split())
+        return cpu / 1e9, runq / 1e9
+    except (OSError, ValueError):
+        return 0.0, 0.0
+
+
 def _loop_work(cfg, models, emb):
     """The emulated loop's step: the detector's onnxruntime run (when exported) + the embedder."""
     import cv2
@@ -180,7 +191,9 @@ def _loop_block(cfg, work, cond: str, frames: int, rng) -> tuple:
         reid.update(Frame(0, 0.0, bgr), tracks, frame_work()[1])
         reid.select(1)
     period = 1.0 / cfg.runtime.rate_hz
-    ms, draw_ms, main_reid_ms = [], [], []
+    ms, draw_ms, main_reid_ms, inside = [], [], [], []
+    workers = [w.thread.native_id for w in (reid.trainer_worker, reid.scorer_worker) if w.thread is not None]
+    me = threading.get_native_id()
     for k in range(frames):
         # the candidates' noise is drawn before the step (the live loop copies its maps, no draw)
         t_draw = time.perf_counter()
@@ -188,6 +201,7 @@ def _loop_block(cfg, work, cond: str, frames: int, rng) -> tuple:
         draw_ms.append((time.perf_counter() - t_draw) * 1000.0)
         if gate is not None:
             gate.close()
+        w0, m0 = sum(_thread_sched(t)[0] for t in workers), _thread_sched(me)
         t0 = time.perf_counter()
         _, maps = frame_work()
         t_reid = time.perf_counter()
@@ -197,6 +211,9 @@ def _loop_block(cfg, work, cond: str, frames: int, rng) -> tuple:
                           for j in range(10))
             reid.score_jobs.put(Job(reid.machine.generation, k + 1, time.monotonic(), bgr.shape, views))
         dt = time.perf_counter() - t0
+        w1, m1 = sum(_thread_sched(t)[0] for t in workers), _thread_sched(me)
+        # the workers' CPU while the step ran, and the step's wait for a core
+        inside.append(((w1 - w0) * 1000.0, (m1[1] - m0[1]) * 1000.0))
         ms.append(dt * 1000.0)
         main_reid_ms.append((time.perf_counter() - t_reid) * 1000.0)
         if gate is not None and dt < period:
@@ -205,13 +222,16 @@ def _loop_block(cfg, work, cond: str, frames: int, rng) -> tuple:
     st = reid.stats()
     reid.close()
     if gated is None:
-        return ms, None, draw_ms
-    return ms, {"main_thread_reid_ms_p50": pct(main_reid_ms, 50), "main_thread_reid_ms_p95": pct(main_reid_ms, 95),
+        return ms, {"main_runnable_ms_mean": float(np.mean([x[1] for x in inside]))}, draw_ms
+    return ms, {"worker_cpu_in_step_ms_mean": float(np.mean([x[0] for x in inside])),
+                "main_runnable_ms_mean": float(np.mean([x[1] for x in inside])),
+                "main_thread_reid_ms_p50": pct(main_reid_ms, 50), "main_thread_reid_ms_p95": pct(main_reid_ms, 95),
                 "train_steps": st["train_status"]["steps"], "reid_runs": st["reid_ms"]["n"],
                 "train_steps_per_s": st["train_steps_per_s"], "model_ready": st["model_ready"],
                 "reid_age_frames_max": st["reid_age_frames"].get("max"),
                 "reid_age_frames_p50": st["reid_age_frames"].get("p50"),
-                "reid_ready_ms_p50": st["reid_ready_ms"].get("p50"), "reid_ready_ms_p95": st["reid_ready_ms"].get("p95"),
+                "reid_ready_ms_p50": st["reid_ready_ms"].get("p50"),
+                "reid_ready_ms_p95": st["reid_ready_ms"].get("p95"),
                 "train_ms_p95": st["train_ms"].get("p95"), "reid_ms_p95": st["reid_ms"].get("p95"),
                 "idle_gate": st["idle_gate"]}, draw_ms
 
@@ -222,7 +242,7 @@ def main_loop_p95(cfg, models, emb, frames_per_block, blocks) -> dict:
     work = _loop_work(cfg, models, emb)
     rng = np.random.default_rng(0)
     ms = {c: [] for c in LOOP_CONDITIONS}
-    stats = {c: [] for c in LOOP_CONDITIONS if LOOP_CONDITIONS[c] is not None}
+    stats = {c: [] for c in LOOP_CONDITIONS}
     draw = []
     load = [os.getloadavg()[0]]
     for _ in range(blocks):
@@ -238,12 +258,51 @@ def main_loop_p95(cfg, models, emb, frames_per_block, blocks) -> dict:
     conds = {c: {"p50_ms": pct(v, 50), "p95_ms": pct(v, 95), "mean_ms": float(np.mean(v)),
                  "p95_over_idle": pct(v, 95) / idle95} for c, v in ms.items()}
     on, off = conds["busy, gate on"], conds["busy, gate off"]
-    return {"loop": "detector + embedder" if work[3] else "embedder only", "frames_each": len(ms["idle"]),
+    return {"loop": "detector + embedder" if work[3] else "embedder only", "rate_hz": cfg.runtime.rate_hz,
+            "frames_each": len(ms["idle"]),
             "blocks": blocks, "conditions": conds, "idle_p50_ms": conds["idle"]["p50_ms"], "idle_p95_ms": idle95,
             "busy_p50_ms": on["p50_ms"], "busy_p95_ms": on["p95_ms"], "p95_ratio_busy_over_idle": on["p95_over_idle"],
             "busy_ungated_p95_ms": off["p95_ms"], "p95_ratio_ungated": off["p95_over_idle"],
             "goal_ratio": 1.10, "busy_worker_stats": stats, "noise_draw_ms_p50": pct(draw, 50),
             "load_1min": [min(load), max(load)]}
+
+
+def _loop_md(m: dict) -> list:
+    """The main-loop figure's lines of reid.md."""
+    L = [f"- main loop ({m['loop']}, {m.get('rate_hz', 5.0):g} Hz, {m['frames_each']} frames each, "
+         f"{m['blocks']} blocks interleaved, "
+         f"load {m['load_1min'][0]:.1f}-{m['load_1min'][1]:.1f}): idle p95 {m['idle_p95_ms']:.1f} ms; both workers "
+         f"busy with the idle gate (runtime.idle_gate, the default) p95 {m['busy_p95_ms']:.1f} ms, ratio "
+         f"**{m['p95_ratio_busy_over_idle']:.3f}** (goal <= 1.10); without the gate p95 "
+         f"{m['busy_ungated_p95_ms']:.1f} ms, ratio {m['p95_ratio_ungated']:.3f}", "",
+         "| workers | p50 ms | p95 ms | mean ms | p95 / idle | workers' CPU inside the step ms | step waits for a "
+         "core ms | training steps/s | re-ID result ready after submit p50 / p95 ms | result used frames after "
+         "its frame (max) | units forced (train / score) |",
+         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for c, r in m["conditions"].items():
+        w = m["busy_worker_stats"].get(c) or [{}]
+        cpu = "-"
+        if "worker_cpu_in_step_ms_mean" in w[0]:
+            cpu = f"{np.mean([x['worker_cpu_in_step_ms_mean'] for x in w]):.1f}"
+        runq = f"{np.mean([x.get('main_runnable_ms_mean', 0.0) for x in w]):.1f}"
+        extra = "- | - | - | -"
+        if "idle_gate" in w[0]:
+            forced = (sum(x["idle_gate"]["train"].get("forced", 0) for x in w),
+                      sum(x["idle_gate"]["score"].get("forced", 0) for x in w))
+            extra = (f"{np.mean([x['train_steps_per_s'] for x in w]):.1f} | "
+                     f"{np.mean([x['reid_ready_ms_p50'] or 0 for x in w]):.1f} / "
+                     f"{max(x['reid_ready_ms_p95'] or 0 for x in w):.1f} | "
+                     f"{max(x['reid_age_frames_max'] or 0 for x in w):.0f} | {forced[0]} / {forced[1]}")
+        L.append(f"| {c} | {r['p50_ms']:.1f} | {r['p95_ms']:.1f} | {r['mean_ms']:.1f} | {r['p95_over_idle']:.3f} | "
+                 f"{cpu} | {runq} | {extra} |")
+    on = m["busy_worker_stats"].get("busy, gate on") or []
+    if on:
+        own = np.mean([x['main_thread_reid_ms_p50'] for x in on])
+        L += ["", f"Busy, the loop's own re-ID work inside the step (TargetReID.update with the target "
+              f"selected, and the 10-candidate job) takes p50 {own:.1f} ms "
+              f"(p95 {max(x['main_thread_reid_ms_p95'] for x in on):.1f}): the gate cannot take that out of the step."]
+    return L + ["", f"The candidates' noise of the busy blocks is drawn before each step (p50 "
+                f"{m['noise_draw_ms_p50']:.1f} ms a frame; the live loop copies its maps and draws nothing).", ""]
 
 
 def write_md(fig: dict, path: Path) -> None:
@@ -266,33 +325,7 @@ def write_md(fig: dict, path: Path) -> None:
           f"(p95 {s['onnxruntime']['total_p95_ms']:.2f}); part features alone {s['numpy']['parts_p50_ms']:.2f} ms; "
           f"goal <= 30 ms (OCBP: 282-654 ms). Faster here: **{s['faster']}** "
           f"(onnxruntime/numpy = {s['ratio_onnxruntime_over_numpy']:.2f}).",
-          f"- main loop ({m['loop']}, 5 Hz, {m['frames_each']} frames each, {m['blocks']} blocks interleaved, "
-          f"load {m['load_1min'][0]:.1f}-{m['load_1min'][1]:.1f}): idle p95 {m['idle_p95_ms']:.1f} ms; both workers "
-          f"busy with the idle gate (runtime.idle_gate, the default) p95 {m['busy_p95_ms']:.1f} ms, ratio "
-          f"**{m['p95_ratio_busy_over_idle']:.3f}** (goal <= 1.10); without the gate p95 "
-          f"{m['busy_ungated_p95_ms']:.1f} ms, ratio {m['p95_ratio_ungated']:.3f}", ""]
-    L += ["| workers | p50 ms | p95 ms | mean ms | p95 / idle | training steps/s | re-ID result ready after "
-          "submit p50 / p95 ms | result used frames after its frame (max) | units forced (train / score) |",
-          "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for c, r in m["conditions"].items():
-        w = m["busy_worker_stats"].get(c) or []
-        if w:
-            forced = (sum(x["idle_gate"]["train"].get("forced", 0) for x in w),
-                      sum(x["idle_gate"]["score"].get("forced", 0) for x in w))
-            extra = (f"{np.mean([x['train_steps_per_s'] for x in w]):.1f} | "
-                     f"{np.mean([x['reid_ready_ms_p50'] or 0 for x in w]):.1f} / "
-                     f"{max(x['reid_ready_ms_p95'] or 0 for x in w):.1f} | "
-                     f"{max(x['reid_age_frames_max'] or 0 for x in w):.0f} | {forced[0]} / {forced[1]}")
-        else:
-            extra = "- | - | - | -"
-        L.append(f"| {c} | {r['p50_ms']:.1f} | {r['p95_ms']:.1f} | {r['mean_ms']:.1f} | {r['p95_over_idle']:.3f} | {extra} |")
-    on = m["busy_worker_stats"].get("busy, gate on") or []
-    if on:
-        L += ["", f"Busy, the loop's own re-ID work inside the step (TargetReID.update with the target "
-              f"selected, and the 10-candidate job) takes p50 {np.mean([x['main_thread_reid_ms_p50'] for x in on]):.1f} ms "
-              f"(p95 {max(x['main_thread_reid_ms_p95'] for x in on):.1f}): the gate cannot take that out of the step."]
-    L += ["", f"The candidates' noise of the busy blocks is drawn before each step (p50 {m['noise_draw_ms_p50']:.1f} ms "
-          "a frame; the live loop copies its maps and draws nothing).", ""]
+          ""] + _loop_md(m)
     path.write_text("\n".join(L) + "\n")
 
 
@@ -303,8 +336,15 @@ def main(argv=None) -> int:
     ap.add_argument("--loop-only", action="store_true", help="only the main-loop figure, printed (nothing written)")
     ap.add_argument("--frames", type=int, default=30, help="main loop: frames per block and condition")
     ap.add_argument("--blocks", type=int, default=3, help="main loop: blocks of the three conditions")
+    ap.add_argument("--loop-hz", type=float, default=None,
+                    help="main loop: another rate than runtime.rate_hz (a check of the gate where a loaded "
+                         "machine leaves no idle window at 5 Hz; not the goal's figure)")
     args = ap.parse_args(argv)
     cfg = load_config()
+    if args.loop_hz:
+        from dataclasses import replace
+
+        cfg = replace(cfg, runtime=replace(cfg.runtime, rate_hz=args.loop_hz))
     models = Path(args.models)
     from export.run import ensure_reid_models
 
@@ -319,6 +359,7 @@ def main(argv=None) -> int:
     if args.loop_only:
         m = main_loop_p95(cfg, models, emb, args.frames, args.blocks)
         print(json.dumps(m, indent=2))
+        print("\n".join(_loop_md(m)))
         print(f"p95 ratio: gate on {m['p95_ratio_busy_over_idle']:.3f}, gate off {m['p95_ratio_ungated']:.3f}")
         return 0
     print("ablation (ccf):", flush=True)
