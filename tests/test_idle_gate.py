@@ -27,7 +27,8 @@ def test_without_a_scheduler_the_gate_is_open_for_good():
     clk = FakeClock()
     g = gate_on(clk)
     tk = g.ticket()
-    tk.durations.extend([0.5] * 10)           # even a long unit
+    for _ in range(10):
+        tk.done(Admission.WINDOW, 0.5)        # even a long unit
     assert tk.decide(clk(), clk()) == (Admission.WINDOW, 0.0) and g.remaining() == float("inf")
     g.close()
     g.open()                                   # the loop ended: open for good again
@@ -52,7 +53,8 @@ def test_no_unit_starts_when_less_than_its_p95_times_margin_is_left_of_the_windo
     clk = FakeClock()
     g = gate_on(clk, margin=1.5)
     tk = g.ticket()
-    tk.durations.extend([0.002] * 19 + [0.004])    # p95 of the recent units: 2.1 ms
+    for d in [0.002] * 19 + [0.004]:          # p95 of the recent units: 2.1 ms
+        tk.done(Admission.WINDOW, d)
     assert tk.estimate() == pytest.approx(0.0021)
     g.close()
     g.open_for(0.100)                          # the step ended 100 ms before the next tick

@@ -26,6 +26,7 @@ from typing import Callable, Optional
 import numpy as np
 
 DURATIONS_KEPT = 50
+MAX_SLEEP_S = 0.25   # a held worker looks at its stop event at least this often
 
 
 class Admission(enum.Enum):
@@ -85,13 +86,13 @@ class GateTicket:
         self.durations: collections.deque = collections.deque(maxlen=DURATIONS_KEPT)
         self._starved = False          # the last unit was forced and no window came since
         self._share_t = -math.inf      # starved: the next forced unit may start then
+        self._estimate = 0.0
         self.counts = collections.Counter()
 
     def estimate(self) -> float:
-        """The time a unit needs (s): the p95 of the recent units (0 before the first)."""
-        if not self.durations:
-            return 0.0
-        return float(np.percentile(np.fromiter(self.durations, np.float64), 95))
+        """The time a unit needs (s): the p95 of the recent units (0 before the first);
+        computed when a unit ends, not at each look at the gate."""
+        return self._estimate
 
     def decide(self, now: float, waiting_since: float) -> tuple:
         """(Admission or None, seconds to wait before asking again) at ``now`` for a worker
@@ -116,13 +117,14 @@ class GateTicket:
             if adm is not None:
                 self.counts[adm.value] += 1
                 return adm
-            # woken by open_for(); bounded so that stop and the forced rule are seen
-            self.gate._wait(min(wait_s, 0.05))
+            # woken by open_for() and open() (the workers' close); no polling during the step
+            self.gate._wait(min(wait_s, MAX_SLEEP_S))
         return None
 
     def done(self, admission: Optional[Admission], duration_s: float, end: Optional[float] = None) -> None:
         """A unit admitted as ``admission`` took ``duration_s``."""
         self.durations.append(duration_s)
+        self._estimate = float(np.percentile(np.fromiter(self.durations, np.float64), 95))
         if admission is Admission.FORCED:
             end = self.gate.clock() if end is None else end
             share = self.gate.min_share
