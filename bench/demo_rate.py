@@ -53,6 +53,9 @@ VARIANTS = {
                   {"detector": {"intra_op_threads": 1}}, True),
     "demo-video-half": ("the video at half size (384x288 VP8)", {"outputs": {"video_scale": 0.5}}, True),
     "demo-no-video": ("the profile without the annotated video", {}, False),
+    "demo-no-gate": ("the profile with the re-ID workers free to run during the loop's step "
+                     "(runtime.idle_gate false: the library before the idle gate)",
+                     {"runtime": {"idle_gate": False}}, True),
 }
 
 
