@@ -298,7 +298,7 @@ reid:
   workers:
     sample_queue: 8  # bounded queue of samples to the trainer (oldest dropped)
     train_steps_per_sample: 4  # training steps run per new sample [source: ours]
-    max_train_hz: 50.0  # upper bound of training steps per second [source: ours (leaves CPU to the main loop)]
+    max_train_hz: 50.0  # upper bound of training steps per second (with the loop's idle gate, runtime.idle_gate: on average over a loop period, the steps held back during the loop's step run in its idle window) [source: ours (leaves CPU to the main loop)]
     snapshot_every: 5  # publish a weight snapshot every N steps
     blas_threads: 1  # BLAS / ORT threads in each worker
     restart_backoff_s: 0.5  # first restart delay of a dead worker (doubles, max 30 s)

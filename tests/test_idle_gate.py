@@ -267,3 +267,21 @@ def test_an_unpaced_loop_never_touches_the_gate():
     assert pipe.idle_gate is None
     pipe.run()
     assert not gate.scheduled and gate.remaining() == float("inf")
+
+
+def test_the_training_cap_holds_its_rate_on_average_and_lets_held_back_steps_catch_up_once():
+    from edge_app.runtime.idle_gate import next_unit_time
+
+    min_dt, credit = 0.02, 0.2                       # 50 steps/s; one 200 ms loop period of credit
+    assert next_unit_time(10.0, 10.003, min_dt, credit) == pytest.approx(10.02)   # free run: the cap
+    # the gate held the trainer for a 100 ms step: the step due then and the 5 held back run at once,
+    # then the cap again
+    due, now, starts = 10.0, 10.1, []
+    for _ in range(8):
+        starts.append(max(due, now))
+        now = starts[-1] + 0.003                     # a 3 ms step
+        due = next_unit_time(due, now, min_dt, credit)
+    assert starts[:6] == pytest.approx([10.1, 10.103, 10.106, 10.109, 10.112, 10.115])
+    assert starts[6] == pytest.approx(10.12) and starts[7] - starts[6] == pytest.approx(min_dt)
+    # held 1 s (an overrun): at most one period's worth catches up, never a second's
+    assert next_unit_time(10.0, 11.0, min_dt, credit) == pytest.approx(10.8)

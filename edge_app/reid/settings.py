@@ -230,7 +230,9 @@ class TransformSettings:
 class WorkerSettings:
     sample_queue: int = param(8, "bounded queue of samples to the trainer (oldest dropped)", min=1)
     train_steps_per_sample: int = param(4, "training steps run per new sample", min=1, source="ours")
-    max_train_hz: float = param(50.0, "upper bound of training steps per second", min=0.1,
+    max_train_hz: float = param(50.0, "upper bound of training steps per second (with the loop's idle "
+                                "gate, runtime.idle_gate: on average over a loop period, the steps held "
+                                "back during the loop's step run in its idle window)", min=0.1,
                                 source="ours (leaves CPU to the main loop)")
     snapshot_every: int = param(5, "publish a weight snapshot every N steps", min=1)
     blas_threads: int = param(1, "BLAS / ORT threads in each worker", min=1)

@@ -13,6 +13,8 @@ Two rules keep the workers alive where the loop gives them no window:
 - after such a forced unit, while no window comes, it may run at ``min_share`` of the
   time (a unit of d seconds, then a pause of d * (1 - share) / share).
 With no scheduler (tests, replay, an unpaced run) the gate stays open for good.
+A rate-capped worker (the trainer's ``max_train_hz``) keeps its average rate: the units a
+closed gate held back, up to one loop period's worth, run in the window (:func:`next_unit_time`).
 """
 from __future__ import annotations
 
@@ -132,3 +134,11 @@ class GateTicket:
             self._share_t = end + duration_s * (1.0 - share) / share if share > 0.0 else math.inf
         elif admission is Admission.WINDOW:
             self._starved = False
+
+
+def next_unit_time(due: float, now: float, min_dt: float, credit_s: float) -> float:
+    """When a rate-capped worker (one unit per ``min_dt`` on average) may start its next unit,
+    after one that ended at ``now``; ``due`` is when this one was due. Up to ``credit_s`` of
+    units held back (a closed gate during the loop's step) may run back to back afterwards,
+    in the window, so the gate does not lower the cap's rate; never more."""
+    return max(due + min_dt, now - credit_s)

@@ -26,7 +26,7 @@ from edge_app.reid.ocbp import OnlineTrainer, OnnxScorer, Weights
 from edge_app.reid.parts import finite_sample, part_features
 from edge_app.reid.target import LOST, TargetSelectionError, TargetStateMachine  # noqa: F401 (re-export)
 from edge_app.reid.target_filter import TargetFilter
-from edge_app.runtime.idle_gate import IdleGate
+from edge_app.runtime.idle_gate import IdleGate, next_unit_time
 from edge_app.runtime.reid_jobs import Job, PersonView, _TrainState, track_lifetime_s  # noqa: F401 (re-export)
 from edge_app.runtime.worker_threads import BoundedQueue, Mailbox, Worker, cap_blas_threads
 from edge_app.types import Frame, TargetState
@@ -291,7 +291,9 @@ class TargetReID:
         cap_blas_threads(self.s.workers.blas_threads)
         st = _TrainState()
         min_dt = 1.0 / self.s.workers.max_train_hz
+        credit = 1.0 / self.cfg.runtime.rate_hz     # the steps one loop step may hold back
         ticket = self._train_ticket
+        due = time.monotonic()
         while not stop.is_set():
             jobs = self.samples.drain(timeout=0.05 if st.pending == 0 else None)
             if st.memory is not None and st.generation != self.machine.generation:
@@ -305,7 +307,12 @@ class TargetReID:
             self._train_ingest(st, jobs)
             dt = self._train_one(st)
             ticket.done(admission, time.perf_counter() - t0)
-            if dt is not None and dt < min_dt:
+            if dt is not None and self.gate.scheduled:   # max_train_hz on average: the steps a
+                now = time.monotonic()                     # closed gate held back run in the window
+                due = next_unit_time(due, now, min_dt, credit)
+                if due > now:
+                    stop.wait(due - now)
+            elif dt is not None and dt < min_dt:
                 stop.wait(min_dt - dt)
 
     def _score_job(self, job: Job) -> None:
