@@ -221,19 +221,22 @@ def _loop_block(cfg, work, cond: str, frames: int, rng) -> tuple:
         time.sleep(max(period - dt, 0.0))
     st = reid.stats()
     reid.close()
-    if gated is None:
-        return ms, {"main_runnable_ms_mean": float(np.mean([x[1] for x in inside]))}, draw_ms
-    return ms, {"worker_cpu_in_step_ms_mean": float(np.mean([x[0] for x in inside])),
-                "main_runnable_ms_mean": float(np.mean([x[1] for x in inside])),
-                "main_thread_reid_ms_p50": pct(main_reid_ms, 50), "main_thread_reid_ms_p95": pct(main_reid_ms, 95),
-                "train_steps": st["train_status"]["steps"], "reid_runs": st["reid_ms"]["n"],
-                "train_steps_per_s": st["train_steps_per_s"], "model_ready": st["model_ready"],
-                "reid_age_frames_max": st["reid_age_frames"].get("max"),
-                "reid_age_frames_p50": st["reid_age_frames"].get("p50"),
-                "reid_ready_ms_p50": st["reid_ready_ms"].get("p50"),
-                "reid_ready_ms_p95": st["reid_ready_ms"].get("p95"),
-                "train_ms_p95": st["train_ms"].get("p95"), "reid_ms_p95": st["reid_ms"].get("p95"),
-                "idle_gate": st["idle_gate"]}, draw_ms
+    runq = {"main_runnable_ms_mean": float(np.mean([x[1] for x in inside]))}
+    return ms, (runq if gated is None else dict(runq, **_busy_figures(st, inside, main_reid_ms))), draw_ms
+
+
+def _busy_figures(st: dict, inside: list, main_reid_ms: list) -> dict:
+    """A busy block's worker figures from TargetReID.stats() and the per-step samples."""
+    return {"worker_cpu_in_step_ms_mean": float(np.mean([x[0] for x in inside])),
+            "main_thread_reid_ms_p50": pct(main_reid_ms, 50), "main_thread_reid_ms_p95": pct(main_reid_ms, 95),
+            "train_steps": st["train_status"]["steps"], "reid_runs": st["reid_ms"]["n"],
+            "train_steps_per_s": st["train_steps_per_s"], "model_ready": st["model_ready"],
+            "reid_age_frames_max": st["reid_age_frames"].get("max"),
+            "reid_age_frames_p50": st["reid_age_frames"].get("p50"),
+            "reid_ready_ms_p50": st["reid_ready_ms"].get("p50"),
+            "reid_ready_ms_p95": st["reid_ready_ms"].get("p95"),
+            "train_ms_p95": st["train_ms"].get("p95"), "reid_ms_p95": st["reid_ms"].get("p95"),
+            "idle_gate": st["idle_gate"]}
 
 
 def main_loop_p95(cfg, models, emb, frames_per_block, blocks) -> dict:
