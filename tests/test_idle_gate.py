@@ -164,7 +164,8 @@ def test_workers_start_no_unit_while_the_gate_is_closed_and_work_once_it_opens()
         assert s["train_ms"]["n"] == 0 and "reid_skipped_no_weights" not in s["counters"]
         reid.gate.open_for(30.0)               # the step ended: the idle window
         assert wait_for(lambda: reid.stats()["train_status"]["steps"] >= 5)
-        assert wait_for(lambda: reid.counters["reid_skipped_no_weights"] == 1)   # the scorer ran it
+        # the scorer ran the job: skipped for want of weights, or scored if the trainer published first
+        assert wait_for(lambda: reid.counters["reid_skipped_no_weights"] + len(reid.reid_ms) == 1)
         s = reid.stats()
         assert s["idle_gate"]["train"].get("forced", 0) == 0 and s["idle_gate"]["train"]["window"] >= 5
         assert s["idle_gate"]["score"] == {"window": 1}
