@@ -110,6 +110,39 @@ def test_no_share_means_one_forced_unit_per_max_wait():
     assert tk.decide(clk(), since)[0] is Admission.FORCED
 
 
+@pytest.mark.runtime
+def test_a_window_that_opens_while_the_worker_decides_is_not_missed(monkeypatch):
+    """The scheduler's open_for() lands just after the worker read the closed gate and before
+    it sleeps: the worker must wake for it, not sleep on (here: 30 s, the sleep's bound)."""
+    import threading
+
+    from edge_app.runtime import idle_gate
+
+    monkeypatch.setattr(idle_gate, "MAX_SLEEP_S", 30.0)
+
+    class RacyGate(IdleGate):
+        raced = False
+
+        def remaining(self, now=None):
+            left = super().remaining(now)
+            if not self.raced and threading.current_thread() is worker:
+                self.raced = True
+                opener = threading.Thread(target=self.open_for, args=(10.0,))
+                opener.start()
+                opener.join(0.5)               # it opens now, or as soon as the worker sleeps
+            return left
+
+    g = RacyGate(60.0, 0.2, 1.5)
+    g.close()
+    tk, stop, got = g.ticket(), threading.Event(), []
+    worker = threading.Thread(target=lambda: got.append(tk.wait(stop)), daemon=True)
+    worker.start()
+    worker.join(10.0)
+    stop.set()
+    g.open()
+    assert got == [Admission.WINDOW] and g.raced
+
+
 # ---------------------------------------------------------------- the workers (threads)
 
 C, GH, GW = 32, 8, 4

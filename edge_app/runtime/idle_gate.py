@@ -75,10 +75,6 @@ class IdleGate:
     def ticket(self) -> "GateTicket":
         return GateTicket(self)
 
-    def _wait(self, seconds: float) -> None:
-        with self._cond:
-            self._cond.wait(seconds)
-
 
 class GateTicket:
     """One worker's admission through the gate and its units' recent durations."""
@@ -113,14 +109,17 @@ class GateTicket:
 
     def wait(self, stop: threading.Event) -> Optional[Admission]:
         """Block until a unit may start (None: ``stop`` was set)."""
-        since = self.gate.clock()
-        while not stop.is_set():
-            adm, wait_s = self.decide(self.gate.clock(), since)
-            if adm is not None:
-                self.counts[adm.value] += 1
-                return adm
-            # woken by open_for() and open() (the workers' close); no polling during the step
-            self.gate._wait(min(wait_s, MAX_SLEEP_S))
+        g = self.gate
+        since = g.clock()
+        # decide and sleep under the gate's lock: an open_for() between the two is never missed
+        with g._cond:
+            while not stop.is_set():
+                adm, wait_s = self.decide(g.clock(), since)
+                if adm is not None:
+                    self.counts[adm.value] += 1
+                    return adm
+                # woken by open_for() and open() (the workers' close); no polling during the step
+                g._cond.wait(min(wait_s, MAX_SLEEP_S))
         return None
 
     def done(self, admission: Optional[Admission], duration_s: float, end: Optional[float] = None) -> None:
