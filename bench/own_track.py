@@ -95,7 +95,9 @@ def _seq_cfg(seq: str, over: dict):
     import bench.target_motion as tm
     from dataclasses import replace
 
-    cfg = tm._cfg(over)
+    # the tracks are computed once per sequence and shared, so without the target's birth hint (reid.birth_hint),
+    # which would make them depend on the target: this bench's figures are those of the tracker without it
+    cfg = tm._cfg({"birth_hint": False, **over})
     if seq in tm.VIDEO_SEQS:
         return cfg
     return replace(cfg, reid=replace(cfg.reid, target=replace(cfg.reid.target, calibration=False)),
@@ -112,7 +114,7 @@ def _tracked(seq: str) -> tuple:
     perceived = tm.perceived_video(seq, cfg) if seq in tm.VIDEO_SEQS else tm.perceived_det(seq, cfg)
     loop = {p["frame"] + 1 for p in perceived}
     gt = {f: v for f, v in read_visible_gt(tm.DATA / seq).items() if f in loop}
-    return tm.track_all(perceived, cfg, info.fps, tm.VIDEO_SEQS.get(seq)), gt
+    return list(tm.track_all(perceived, cfg, info.fps, tm.VIDEO_SEQS.get(seq))), gt
 
 
 def rematches() -> dict:

@@ -90,6 +90,9 @@ CONFIGS = [
      {"target": {"motion_in_grace": False}}),
     ("no-own-jump", "chosen, the target's own track matched again after a coast is trusted (own_jump_ratio 0: lane "
      "15g's check off)", {"target": {"own_jump_ratio": 0.0}}),
+    # issue 15 lane 15i: the tracker's birth rule where the missing target could be (reid/birth_hint.py)
+    ("no-birth-hint", "chosen, the tracker's birth rule (birth_quantile) everywhere, also where the missing target "
+     "could be (tracks shared across identities)", {"target": {"birth_hint": False}}),
     ("decision-before-15f", "chosen with the four 15f levers off (the decision as on main 6b5ec89)",
      {"target": {"clear_candidate": False, "track_calibration": False, "confirm_during_evidence": False,
                  "motion_in_grace": False}}),
@@ -99,7 +102,7 @@ CONFIGS = [
 TABLE = ["chosen", "ocbp", "no-pseudo", "ocbp-no-pseudo", "delta-sim-0.5", "ocbp-delta-sim-0.5", "delta-sim-0.3",
          "ocbp-delta-sim-0.3", "model-after-exit", "no-track-evidence", "no-calibration", "no-overrule", "no-handover",
          "no-link", "no-exit-rule", "no-plausibility", "no-centring", "confirm-1", "no-grace", "no-clear-candidate",
-         "frame-calibration", "streak-after-evidence", "no-motion-in-grace", "no-own-jump"]
+         "frame-calibration", "streak-after-evidence", "no-motion-in-grace", "no-own-jump", "no-birth-hint"]
 KEYS = ("mean_success_rate", "mean_reid_success_rate", "wrong_reidentifications", "correct_reidentifications",
         "false_target_frames", "median_reacquire_s", "min_reid_success_rate_100", "returns",
         "returns_never_reacquired")
@@ -125,8 +128,9 @@ _SHARED: dict = {}   # seq -> (perception, tracks), set before the pool forks (t
 
 
 def prepare(seq: str) -> None:
-    """Perception (cached on disk) and the tracker's tracks of ``seq``, once for every identity and
-    configuration: the tracks do not depend on the target settings (target_replay.track_sequence)."""
+    """Perception (cached on disk) and the tracker's tracks of ``seq`` without a target, once for
+    every identity and configuration whose tracks do not depend on the target (no birth hint:
+    target_replay.tracks_depend_on_target); the others run their tracker per identity."""
     from edge_app.eval.target_seq import loop_frames, read_seqinfo
     from edge_app.runtime.target_eval import default_video, perceive_sequence
     from edge_app.runtime.target_replay import track_sequence
@@ -143,6 +147,7 @@ def run_one(args) -> tuple:
     """One identity of one configuration (the pool runs identities side by side)."""
     name, seq, pid, overrides = args
     from edge_app.runtime.target_eval import eval_target_seq
+    from edge_app.runtime.target_replay import tracks_depend_on_target
 
     seq_dir, video = SEQS[seq]
     t0 = time.perf_counter()
@@ -150,6 +155,8 @@ def run_one(args) -> tuple:
     if cfg.tracking != _cfg({}).tracking:
         raise ValueError(f"{name}: changes the tracker; the shared tracks would not be its own")
     perceived, tracked = _SHARED.get(seq, (None, None))
+    if tracks_depend_on_target(cfg):
+        tracked = None   # the tracker takes this identity's birth hint: its own tracker run
     fig = eval_target_seq(str(seq_dir), cfg, None if video is None else str(video), ids=[pid],
                           perceived=perceived, tracked=tracked, cache_dir=ROOT / ".cache" / "target-eval")
     p = fig["per_identity"][0]

@@ -2,7 +2,10 @@
 library, the tracker run once per sequence (its tracks do not depend on the target), for a
 cheap bisection of a row across commits. Works on checkouts whose bench/target.py and
 runtime.target_replay predate `target_replay.track_sequence`: the tracker is replaced by one
-that returns the precomputed tracks frame by frame.
+that returns the precomputed tracks frame by frame. Shared tracks are the tracker's without a
+target, so the target's birth hint (reid.target.birth_hint, which makes the tracks depend on
+the target) is off in every row here: a row's figures are those of bench/target.py's row with
+``birth_hint: false``.
 
     cd <checkout> && PYTHONPATH=$PWD python <this file> ocbp --jobs 2 --json OUT.json
 
@@ -92,6 +95,10 @@ def _one(job) -> dict:
     perceived, per = _TRACKS[seq]
     tracking.make_tracker = lambda settings, *a, **k: _Replayed(per)   # noqa: E731 (replay_identity imports it)
     cfg = T._cfg({c[0]: c[2] for c in T.CONFIGS}[name])
+    if getattr(cfg.reid.target, "birth_hint", False):   # the shared tracks are the tracker's without a target
+        from dataclasses import replace
+
+        cfg = replace(cfg, reid=replace(cfg.reid, target=replace(cfg.reid.target, birth_hint=False)))
     video = T.SEQS[seq][1] or T.SEQS[seq][0] / "unused.mp4"   # read by no one (the tracks are given)
     fig = eval_target_seq(str(T.SEQS[seq][0]), cfg, str(video), ids=[pid], perceived=perceived)
     p = fig["per_identity"][0]

@@ -35,6 +35,7 @@ def _value(v: str):
 def main() -> int:
     from bench.target import SEQS, _cfg
     from edge_app.eval.target_seq import loop_frames, match_boxes, read_seqinfo, read_visible_gt, selection_track
+    from edge_app.runtime.perception import track_frame
     from edge_app.runtime.reid_workers import TargetReID
     from edge_app.runtime.target_eval import default_video, perceive_sequence
     from edge_app.runtime.target_replay import _detections, _VideoImages
@@ -62,7 +63,7 @@ def main() -> int:
     for p in perceived:
         bgr = images.get(p["frame"]) if images is not None else np.zeros(tuple(p["shape"]), np.uint8)
         frame = Frame(index=p["frame"], t=p["frame"] / info.fps, bgr=bgr)
-        tracks = tracker.update(_detections(p), frame)
+        tracks = track_frame(tracker, _detections(p), frame, reid)   # with the target's birth hint, as live
         g = gt.get(p["frame"] + 1, {})
         matched = match_boxes({t.id: np.asarray(t.box, np.float64) for t in tracks}, g)
         for tid, gid in matched.items():

@@ -10,8 +10,9 @@ selected at its first sighting (as ``edge-app eval target --seq``) and the state
 here is a motion handover. On det.txt sequences there are no descriptors, so the
 appearance guard (calibration) is off; on the two video sequences it is what the live
 stage gets. The tracker is the demo profile's (appearance tracker; on det.txt motion-only:
-without descriptors its cascade uses 1 - IoU). Its tracks do not depend on the target, so
-they are computed once per sequence. This is the out-of-sample check of wrong handovers:
+without descriptors its cascade uses 1 - IoU). With the target's birth hint
+(reid.target.birth_hint, on by default) the tracks depend on the target, so the tracker runs
+per identity; without it they are computed once per sequence. This is the out-of-sample check of wrong handovers:
 the handover settings were set on PETS09-S2L1; the seven det.txt sequences played no part.
 Writes bench/results/target_motion.{json,md}.
 """
@@ -69,34 +70,46 @@ def perceived_det(seq: str, cfg) -> list:
     return out
 
 
-def track_all(perceived: list, cfg, fps: float, video=None) -> list:
+def track_all(perceived: list, cfg, fps: float, video=None, machine=None):
     """``[(frame, t, tracks, boxes, descriptors, image shape)]``: the tracker over the loop
-    frames (given the video's frames when it reads the image, as the live loop)."""
+    frames (given the video's frames when it reads the image, as the live loop), yielded one
+    at a time. ``machine``: the target's state machine, whose birth hint (reid.birth_hint)
+    the tracker gets at each frame from the machine's state after the previous one."""
+    from edge_app.reid.birth_hint import birth_hint
+    from edge_app.runtime.perception import track_frame
     from edge_app.runtime.target_replay import _VideoImages
     from edge_app.tracking import make_tracker
     from edge_app.types import Detections, Frame
 
+    class Hint:   # the target stage's birth_hint, as TargetReID gives it
+        def birth_hint(self, t, shape):
+            return birth_hint(machine, t, shape)
+
     tracker = make_tracker(cfg.tracking)
     images = _VideoImages(video) if video is not None and getattr(tracker, "reads_image", False) else None
-    out = []
     for p in perceived:
         kp = p.get("keypoints")   # the tracker's box convention (tracking.box_centre) reads them, as live
         det = Detections(np.asarray(p["boxes"], np.float32), np.asarray(p["scores"], np.float32),
                          None if kp is None else np.asarray(kp, np.float32), None, p["embeddings"], p["frame"])
         frame = Frame(index=p["frame"], t=p["frame"] / fps, bgr=None if images is None else images.get(p["frame"]))
-        out.append((p["frame"], frame.t, tracker.update(det, frame), det.boxes, p["embeddings"], p["shape"]))
+        tracks = track_frame(tracker, det, frame, None if machine is None else Hint())
+        yield p["frame"], frame.t, tracks, det.boxes, p["embeddings"], p["shape"]
     if images is not None:
         images.close()
-    return out
 
 
-def replay_motion(tracked: list, gt: dict, pid: int, cfg) -> tuple:
-    """``(outcomes, extra)`` of one identity: the state machine with the model never ready."""
+def replay_motion(tracked, gt: dict, pid: int, cfg, live: tuple | None = None) -> tuple:
+    """``(outcomes, extra)`` of one identity: the state machine with the model never ready.
+    ``tracked``: the tracks shared by every identity (:func:`track_all` without a machine), or
+    None with ``live`` = (perceived, fps, video): the tracker runs here with the machine's
+    birth hint (target_replay.tracks_depend_on_target)."""
     from edge_app.eval.target_seq import FrameOutcome, match_boxes, selection_track
     from edge_app.reid.target import LOST, TargetStateMachine
     from edge_app.runtime.reid_workers import track_lifetime_s
 
     m = TargetStateMachine(cfg.reid, track_lifetime_s(cfg.tracking))
+    if tracked is None:
+        tracked = track_all(live[0], cfg, live[1], live[2], machine=m)
     owners, outcomes, selected, prev = {}, [], None, 0
     for frame, t, tracks, boxes, desc, shape in tracked:
         g = gt.get(frame + 1, {})
@@ -125,22 +138,25 @@ _TRACKED: dict = {}
 
 def run_sequence(seq: str, cfg, min_frames: int) -> dict:
     from edge_app.eval.target_seq import identities, read_seqinfo, read_visible_gt, score_identity, summarise
+    from edge_app.runtime.target_replay import tracks_depend_on_target
 
     info = read_seqinfo(DATA / seq)
     video = seq in VIDEO_SEQS
     if not video:   # no descriptors: no appearance guard; det.txt boxes are MOT's convention already (no keypoints)
         cfg = replace(cfg, reid=replace(cfg.reid, target=replace(cfg.reid.target, calibration=False)),
                       tracking=replace(cfg.tracking, box_centre="box", box_width_scale=1.0))
-    if seq not in _TRACKED:   # the tracks do not depend on the target settings: once per sequence
+    if seq not in _TRACKED:   # without the birth hint the tracks do not depend on the target: once per sequence
         perceived = perceived_video(seq, cfg) if video else perceived_det(seq, cfg)
-        _TRACKED[seq] = (perceived, track_all(perceived, cfg, info.fps, VIDEO_SEQS.get(seq)))
+        _TRACKED[seq] = (perceived, list(track_all(perceived, cfg, info.fps, VIDEO_SEQS.get(seq))))
     perceived, tracked = _TRACKED[seq]
+    per_identity = tracks_depend_on_target(cfg)   # the tracker takes the target's birth hint
     gt = read_visible_gt(DATA / seq)
     loop = {p["frame"] + 1 for p in perceived}
     gt_loop = {f: v for f, v in gt.items() if f in loop}
     per_id = []
     for pid in identities(gt_loop, [], min_frames):
-        outcomes, extra = replay_motion(tracked, gt_loop, pid, cfg)
+        outcomes, extra = replay_motion(None if per_identity else tracked, gt_loop, pid, cfg,
+                                        (perceived, info.fps, VIDEO_SEQS.get(seq)))
         start = extra["selected_gt_frame"]
         fig = score_identity(pid, outcomes, gt_loop, cfg.eval.target_success_px,
                              start_frame=start if start is not None else 1)

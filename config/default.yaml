@@ -286,6 +286,8 @@ reid:
     centred: true  # calibration: remove the mean descriptor of everyone seen before the cosine [source: ours]
     gallery_size: 100  # calibration: descriptors kept of the target and of the others [source: ours]
     link_margin: 0.1  # calibration of a tracklet link (a track born after the tracker dropped the target's): its descriptor must be at least this much nearer the target's gallery than anyone else's (a birth seconds later anywhere within walking reach needs clear appearance; 0.1 = handover_close_margin) [source: ours]
+    birth_hint: true  # while the target is lost (after the grace), the tracker may start a track from a detection its birth rule refuses (the appearance tracker's birth_quantile) where the target could be: near its last sighting (the plausibility reach gate_margin_m + max_speed_mps x time missing, at most birth_hint_max_m); not after it was last seen at the image border unless model_after_exit (nothing could re-identify it there) [source: ours]
+    birth_hint_max_m: 1.5  # birth hint: the reach around the last sighting grows no larger than this (m): a person hidden for long is behind something near where it vanished, and a wider region lets strangers' low-scored detections start tracks (1.5 = handover_max_gate_m) [source: ours]
     own_jump_ratio: 0.5  # the target's own track matched again after a missed frame is suspect (shown unmatched until it stands in the target's gate again) when another hidden track's predicted position is nearer the detection than this times the target's (the tracker's ID switch after a coast; 0: off) [source: ours]
   # 3-D target in the map frame
   transform:

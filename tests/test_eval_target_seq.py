@@ -202,9 +202,10 @@ def test_a_reidentification_onto_a_partly_hidden_box_is_judged_by_the_person_its
 
 
 def test_a_replay_on_the_sequences_tracks_run_once_gives_what_the_tracker_inside_it_gives():
-    """bench/target.py tracks a sequence once for every identity and setting: the tracks do
-    not depend on the target, so each identity's outcomes must be those of its own tracker
-    run; a track list of another length is refused."""
+    """bench/target.py tracks a sequence once for every identity and setting where the tracks
+    do not depend on the target (the target's birth hint off; with it on, shared tracks are
+    refused: tests/test_birth_hint.py), so each identity's outcomes must be those of its own
+    tracker run; a track list of another length is refused."""
     from edge_app.config import load_config
     from edge_app.runtime.target_replay import replay_identity, track_sequence
 
@@ -217,7 +218,7 @@ def test_a_replay_on_the_sequences_tracks_run_once_gives_what_the_tracker_inside
         people[f] = [(k, boxes[k]) for k in (1, 2) if not (k == 1 and 15 <= f < 22)]   # gt 1 hidden 7 frames
     rng = np.random.default_rng(1)
     emb = {k: (v := rng.normal(size=16)) / np.linalg.norm(v) for k in (1, 2)}
-    cfg = load_config(None, {"tracking": {"tracker": "appearance"}})
+    cfg = load_config(None, {"tracking": {"tracker": "appearance"}, "reid": {"target": {"birth_hint": False}}})
     perceived = _perceived(40, people, emb)
     tracked = track_sequence(perceived, 5.0, cfg)
     for pid in (1, 2):

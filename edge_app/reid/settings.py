@@ -198,6 +198,16 @@ class TargetSettings:
                                "target's): its descriptor must be at least this much nearer the target's gallery "
                                "than anyone else's (a birth seconds later anywhere within walking reach needs "
                                "clear appearance; 0.1 = handover_close_margin)", min=-2.0, max=2.0, source=OURS)
+    birth_hint: bool = param(True, "while the target is lost (after the grace), the tracker may start a track "
+                             "from a detection its birth rule refuses (the appearance tracker's birth_quantile) "
+                             "where the target could be: near its last sighting (the plausibility reach "
+                             "gate_margin_m + max_speed_mps x time missing, at most birth_hint_max_m); not after "
+                             "it was last seen at the image border unless model_after_exit (nothing could "
+                             "re-identify it there)", source=OURS)
+    birth_hint_max_m: float = param(1.5, "birth hint: the reach around the last sighting grows no larger than this "
+                                    "(m): a person hidden for long is behind something near where it vanished, and "
+                                    "a wider region lets strangers' low-scored detections start tracks (1.5 = "
+                                    "handover_max_gate_m)", min=0.0, source=OURS)
     own_jump_ratio: float = param(0.5, "the target's own track matched again after a missed frame is suspect "
                                   "(shown unmatched until it stands in the target's gate again) when another "
                                   "hidden track's predicted position is nearer the detection than this times "

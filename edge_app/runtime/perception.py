@@ -1,7 +1,8 @@
 """The perception core: one frame in, one :class:`FrameResult` out, no threads, no clock.
 
 ``Perception.step(frame)`` runs detect -> (positions) -> (embed) -> track -> groups ->
-target on the components it is given; each is a Protocol below, so a test or a bench can
+target on the components it is given (the tracker gets the target stage's birth hint of the
+previous frame's state: :func:`track_frame`); each is a Protocol below, so a test or a bench can
 pass fakes or the real models alike. It times each stage through ``timer`` (a context
 manager factory, ``timer("detect")``; the runtime's Stopwatch) and reads the robot pose
 for the target through ``pose_for(frame) -> (pose, stale)``; both default to nothing.
@@ -42,6 +43,16 @@ class Target(Protocol):
                pose_stale: bool = False, descriptors=None, boxes=None) -> TargetState: ...
 
 
+def track_frame(tracker: Tracker, det: Detections, frame: Frame, target: Optional[Target] = None) -> list[Track]:
+    """The tracker's update of ``frame``, given the target stage's birth hint (where a missing
+    target could be, from its state after the previous frame) when the tracker uses one and
+    the target stage gives one (edge_app.reid.birth_hint). The replays call this too."""
+    hint = None
+    if target is not None and getattr(tracker, "uses_birth_hint", False) and hasattr(target, "birth_hint"):
+        hint = target.birth_hint(frame.t, None if frame.bgr is None else frame.bgr.shape)
+    return tracker.update(det, frame) if hint is None else tracker.update(det, frame, birth_hint=hint)
+
+
 def _no_timer(stage: str):
     return contextlib.nullcontext()
 
@@ -68,7 +79,7 @@ class Perception:
         tracks = None
         if self.tracker is not None:
             with self.timer("track"):
-                tracks = self.tracker.update(det, frame)
+                tracks = track_frame(self.tracker, det, frame, self.target)
         groups, person_group, crowded = [], {}, False
         if self.groups is not None and tracks is not None:
             with self.timer("groups"):

@@ -20,6 +20,7 @@ from typing import Optional
 
 import numpy as np
 
+from edge_app.reid.birth_hint import birth_hint
 from edge_app.reid.geometry import TargetGeometry, pose_from_message
 from edge_app.reid.memory import MemoryManager
 from edge_app.reid.ocbp import OnlineTrainer, OnnxScorer, Weights
@@ -117,6 +118,12 @@ class TargetReID:
         return (w is not None and w.generation == self.machine.generation and st["generation"] == w.generation
                 and w.steps >= t.min_train_steps and st["positives_seen"] >= t.min_positives
                 and (self.scorer_worker.alive or not self._started))
+
+    def birth_hint(self, t: float, image_shape):
+        """Where the missing target could be, for the tracker's births in the frame at ``t``
+        (edge_app.reid.birth_hint; None: nowhere). Called before the frame's tracker update."""
+        with self._lock:
+            return birth_hint(self.machine, t, image_shape)
 
     def update(self, frame: Frame, tracks: list, feature_maps: Optional[np.ndarray] = None,
                robot_pose=None, pose_stale: bool = False,

@@ -49,20 +49,50 @@ class _VideoImages:
         self.cap.release()
 
 
-def track_sequence(perceived: list, fps: float, cfg, video=None) -> list:
-    """The tracker's reported tracks per loop frame. They do not depend on the target (the
-    tracker never reads the target stage), so one run serves every identity and every
-    target setting of a sequence: :func:`replay_identity`'s ``tracked``."""
+class _Tracking:
+    """The tracker over the perception, one loop frame at a time, given the video's image
+    where it reads it (the colour part), as the live loop runs it."""
+
+    def __init__(self, cfg, fps: float, video=None):
+        from edge_app.tracking import make_tracker
+
+        self.tracker = make_tracker(cfg.tracking)
+        self.fps = fps
+        self.images = _VideoImages(video) if video is not None and getattr(self.tracker, "reads_image", False) \
+            else None
+
+    def step(self, p: dict, target=None) -> list:
+        """The reported tracks of perception frame ``p`` (``target``: the stage whose birth
+        hint the tracker gets, as ``Perception.step`` gives it)."""
+        from edge_app.runtime.perception import track_frame
+
+        bgr = np.zeros(tuple(p["shape"]), np.uint8) if self.images is None else self.images.get(p["frame"])
+        return list(track_frame(self.tracker, _detections(p), Frame(index=p["frame"], t=p["frame"] / self.fps,
+                                                                    bgr=bgr), target))
+
+    def close(self):
+        if self.images is not None:
+            self.images.close()
+
+
+def tracks_depend_on_target(cfg) -> bool:
+    """Whether the tracker's tracks depend on the target stage (its birth hint acts: the
+    rule is on and the tracker uses a hint). Then no run of the tracker can be shared across
+    identities or target settings."""
     from edge_app.tracking import make_tracker
 
-    tracker = make_tracker(cfg.tracking)
-    images = _VideoImages(video) if video is not None and getattr(tracker, "reads_image", False) else None
-    out = []
-    for p in perceived:
-        bgr = np.zeros(tuple(p["shape"]), np.uint8) if images is None else images.get(p["frame"])
-        out.append(list(tracker.update(_detections(p), Frame(index=p["frame"], t=p["frame"] / fps, bgr=bgr))))
-    if images is not None:
-        images.close()
+    return bool(cfg.reid.enabled and cfg.reid.target.birth_hint
+                and getattr(make_tracker(cfg.tracking), "uses_birth_hint", False))
+
+
+def track_sequence(perceived: list, fps: float, cfg, video=None) -> list:
+    """The tracker's reported tracks per loop frame without a target (no birth hint). Where
+    the tracks do not depend on the target (:func:`tracks_depend_on_target` false), one run
+    serves every identity and every target setting of a sequence: :func:`replay_identity`'s
+    ``tracked``."""
+    run = _Tracking(cfg, fps, video)
+    out = [run.step(p) for p in perceived]
+    run.close()
     return out
 
 
@@ -72,15 +102,18 @@ def replay_identity(perceived: list, gt: dict, pid: int, fps: float, cfg, video=
     frame / track id plus the target stage's counters. ``video``: the sequence's video, read
     only when the tracker reads the image (the appearance tracker's colour part).
     ``tracked``: :func:`track_sequence`'s output for these frames and this tracker setting
-    (else it is run here)."""
+    (else the tracker runs here, frame by frame before the target stage, with its birth hint;
+    refused where the tracks depend on the target)."""
     from edge_app.runtime.reid_workers import TargetReID
 
     if cfg.reid.selection.mode != "none":   # the protocol selects the person (a profile may pick one at start)
         cfg = replace(cfg, reid=replace(cfg.reid, selection=replace(cfg.reid.selection, mode="none")))
-    if tracked is None:
-        tracked = track_sequence(perceived, fps, cfg, video)
-    elif len(tracked) != len(perceived):
+    if tracked is not None and tracks_depend_on_target(cfg):
+        raise ValueError("tracked: shared tracks given, but the tracker takes this target's birth hint "
+                         "(reid.target.birth_hint): its tracks must be computed per identity")
+    if tracked is not None and len(tracked) != len(perceived):
         raise ValueError(f"tracked has {len(tracked)} frames, the perception {len(perceived)}")
+    live = _Tracking(cfg, fps, video) if tracked is None else None
     reid = TargetReID(cfg, embedder=None, start=False)
     outcomes, selected, who, owners = [], None, {}, {}
     prev_reids = 0
@@ -90,7 +123,7 @@ def replay_identity(perceived: list, gt: dict, pid: int, fps: float, cfg, video=
         if blank is None or blank.shape != shape:
             blank = np.zeros(shape, np.uint8)  # the stage reads the image shape only (maps are given)
         frame = Frame(index=p["frame"], t=p["frame"] / fps, bgr=blank)
-        tracks = tracked[k]
+        tracks = tracked[k] if live is None else live.step(p, reid)   # the live loop: tracker, then target
         g = gt.get(p["frame"] + 1, {})
         for tid, gid in match_boxes({t.id: np.asarray(t.box, np.float64) for t in tracks}, g).items():
             who[(frame.t, tid)] = gid
@@ -120,4 +153,6 @@ def replay_identity(perceived: list, gt: dict, pid: int, fps: float, cfg, video=
              "evidence": [[round(t, 3), who.get((t, i), 0), round(sc, 4), None if mg is None else round(mg, 4), pl]
                           for t, i, sc, mg, pl in reid.machine.log]}
     reid.close(0.0)
+    if live is not None:
+        live.close()
     return outcomes, extra

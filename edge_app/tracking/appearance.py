@@ -14,7 +14,8 @@ tracks x detections):
 
 Unmatched detections start tracks (with ``birth_quantile`` > 0 only those scoring at or
 above that quantile of the scores seen, a rule free of the detector's score scale; the
-others can only continue a track). New tracks are tentative until ``n_init`` hits (a tentative track that misses is deleted);
+others can only continue a track, except inside the frame's birth hint: where a lost target
+could be, tracking.birth_hint). New tracks are tentative until ``n_init`` hits (a tentative track that misses is deleted);
 confirmed tracks are deleted after ``max_age_s`` seconds without a match (A_max: the fewest
 whole frames of the frame clock lasting that long). Reported: confirmed
 tracks matched this frame (and, with ``report_coasting_s``, confirmed tracks coasting that
@@ -63,6 +64,7 @@ class AppearanceTracker(TrackerEngine):
     name = "appearance"
     state_size = 8
     drop_tentative_on_miss = True
+    uses_birth_hint = True
 
     def __init__(self, settings: AppearanceSettings | None = None, min_box_px: float = 1e-3):
         s = self.settings = settings or AppearanceSettings()
@@ -90,10 +92,10 @@ class AppearanceTracker(TrackerEngine):
         self._scale = ScoreQuantiles()
         self._bgr = None
 
-    def update(self, detections, frame=None) -> list[Track]:
+    def update(self, detections, frame=None, birth_hint=None) -> list[Track]:
         self._bgr = None if frame is None else frame.bgr   # the colour part reads this frame's image
         try:
-            return super().update(detections, frame)
+            return super().update(detections, frame, birth_hint)
         finally:
             self._bgr = None
 
@@ -188,7 +190,10 @@ class AppearanceTracker(TrackerEngine):
         if s.birth_quantile <= 0:
             return unmatched
         floor = self._scale.threshold(s.birth_quantile, 0.0, s.birth_min_count)
-        return unmatched[np.asarray(ctx.detections.scores)[unmatched] >= floor]
+        keep = np.asarray(ctx.detections.scores)[unmatched] >= floor
+        if ctx.birth_hint is not None and len(unmatched):
+            keep |= ctx.birth_hint.admits(ctx.boxes[unmatched])   # where a lost person could be
+        return unmatched[keep]
 
     def _initiate(self, ctx: AppearanceFrame, rows: np.ndarray):
         return self.filter.initiate(xyxy_to_xyah(ctx.boxes[rows]))

@@ -20,7 +20,8 @@ One frame, in this order: validate; clock; the boxes in ``box_convention`` (``tr
 what the tracker tracks and reports; the detections passed on are not changed); predict (motion, then ages; diverged states
 dropped); the stages; correct the matched tracks and mark them; confirmation of every
 track; deletion (``time_since_update > max_age_frames``, and a tentative track that missed
-when ``drop_tentative_on_miss``); birth of the detections ``_birth_rows`` picks; ids for
+when ``drop_tentative_on_miss``); birth of the detections ``_birth_rows`` picks (with the
+frame's birth hint where the tracker ``uses_birth_hint``); ids for
 newly confirmed tracks when ``ids_at_confirmation``; states; reporting (matched this frame
 and confirmed, or every matched track while ``_report_all_matched``; a confirmed track
 coasting at most ``_coast_report_frames`` frames, on its prediction), in store order.
@@ -35,6 +36,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from edge_app.tracking.assignment import EMPTY_MATCHES, assign_then_gate, linear_assignment
+from edge_app.tracking.birth_hint import BirthHint
 from edge_app.tracking.boxes import BoxConvention
 from edge_app.tracking.frame_clock import FrameClock
 from edge_app.tracking.track_store import TrackRecord, TrackState, TrackStore, make_track
@@ -97,6 +99,7 @@ class FrameContext:
     boxes: np.ndarray          # [N, 4] float64 x1 y1 x2 y2
     dt: float                  # seconds since the previous frame (the clock's period)
     frame_count: int           # frames seen since reset, this one included
+    birth_hint: Optional[BirthHint] = None   # where a lost person could be (``update``'s)
 
 
 class TrackerEngine(abc.ABC):
@@ -106,6 +109,7 @@ class TrackerEngine(abc.ABC):
     state_size = 0
     drop_tentative_on_miss = False   # a tentative track that misses a frame is deleted
     ids_at_confirmation = False      # ids are given when a track is confirmed (else at birth)
+    uses_birth_hint = False          # ``_birth_rows`` reads ``update``'s birth_hint (others ignore it)
 
     def __init__(self, frame_period_s: float, min_box_px: float = 1e-3):
         self.min_box_px = min_box_px
@@ -174,7 +178,10 @@ class TrackerEngine(abc.ABC):
 
     # ------------------------------------------------------------------ the lifecycle, once
 
-    def update(self, detections: Detections, frame: Frame | None = None) -> list[Track]:
+    def update(self, detections: Detections, frame: Frame | None = None,
+               birth_hint: Optional[BirthHint] = None) -> list[Track]:
+        """One frame. ``birth_hint``: where a lost person could be (tracking.birth_hint); a
+        tracker with ``uses_birth_hint`` also starts tracks from the unmatched detections there."""
         validate_detections(detections, self.min_box_px)
         dt = self._clock.period(frame)
         self._frame_count += 1
@@ -183,6 +190,7 @@ class TrackerEngine(abc.ABC):
             # tracked and reported in the configured convention; the detections stay the detector's
             boxes = self.box_convention.apply(boxes, detections.keypoints)
         ctx = self._context(detections, boxes, dt)
+        ctx.birth_hint = birth_hint
         self._advance(ctx)
         st = self._store
         pairs, unmatched = cascade(self._stages(ctx), len(st), len(ctx.boxes)) if len(st) \
