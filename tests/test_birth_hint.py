@@ -182,3 +182,50 @@ def test_a_replay_whose_tracks_depend_on_the_target_refuses_shared_tracks():
     off = config_from_dict({"tracking": {"tracker": "appearance"}, "reid": {"target": {"birth_hint": False}}})
     assert not tracks_depend_on_target(off)
     assert not tracks_depend_on_target(config_from_dict({"tracking": {"tracker": "sort"}}))
+
+
+def _scene():
+    """Loop frames at 5 Hz: gt 1 stands at x 300 (frames 0-9), hidden 4 s (the tracker's max age
+    here is 1 s), back at the same spot from frame 30 with detection scores of 0.2; gt 2 and gt 4
+    at 0.9 throughout (so 0.2 is below the 0.3 quantile of the scores seen); from frame 30 a
+    stranger (gt 3) at 0.2 too, 250 px (2.8 m) away."""
+    rng = np.random.default_rng(3)
+    looks = {k: (v := rng.normal(size=16)) / np.linalg.norm(v) for k in (1, 2, 3, 4)}
+    box = {1: [275, 200, 325, 350], 2: [40, 200, 90, 350], 3: [525, 200, 575, 350], 4: [150, 50, 200, 200]}
+    perceived, gt = [], {}
+    for f in range(40):
+        who = [2, 4] + ([1] if f < 10 or f >= 30 else []) + ([3] if f >= 30 else [])
+        scores = [0.9 if k in (2, 4) or f < 10 else 0.2 for k in who]
+        n = len(who)
+        perceived.append({"frame": f, "shape": (480, 640, 3), "boxes": np.array([box[k] for k in who], np.float32),
+                          "scores": np.array(scores, np.float32), "keypoints": np.zeros((n, 17, 3), np.float32),
+                          "embeddings": np.array([looks[k] for k in who], np.float32),
+                          "maps": np.stack([np.full((8, 4, 2), 1.0 + k, np.float32) for k in who])})
+        gt[f + 1] = {k: np.array(box[k], float) for k in who}
+    return perceived, gt, box
+
+
+def _tracked_on(outcomes, b) -> list:
+    from edge_app.tracking.assignment import iou_matrix
+
+    return [o.frame for o in outcomes if o.tracks and iou_matrix(np.array([b], float),
+                                                                   np.array(list(o.tracks.values()))).max() >= 0.5]
+
+
+@pytest.mark.parametrize("on", [True, False])
+def test_the_replay_gives_the_lost_targets_low_scored_return_a_track_and_no_one_else(on):
+    """End to end through the replay (the live step's order: tracker with the target stage's
+    hint, then the target stage): with the hint, gt 1's return at 0.2 gets a track within the
+    tracker's n_init (3) frames, the stranger at 0.2 outside the reach none; without it neither."""
+    from edge_app.config import load_config
+    from edge_app.runtime.target_replay import replay_identity
+
+    cfg = load_config(None, {"tracking": {"tracker": "appearance", "appearance": {
+        "birth_quantile": 0.3, "birth_min_count": 5, "max_age_s": 1.0, "frame_period_s": 0.2}},
+        "reid": {"target": {"birth_hint": on}}})
+    perceived, gt, box = _scene()
+    outcomes, extra = replay_identity(perceived, gt, 1, 5.0, cfg)
+    assert extra["selected_gt_frame"] == 3   # reported once confirmed (n_init 3)
+    assert [f for f in _tracked_on(outcomes, box[1]) if f >= 30] == (list(range(32, 40)) if on else [])
+    assert _tracked_on(outcomes, box[3]) == []
+    assert outcomes[25].state == "lost"
