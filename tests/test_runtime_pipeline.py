@@ -68,8 +68,9 @@ def test_realtime_5hz_over_fast_source_drops_frames_and_holds_rate():
     assert 9 <= s["frames"] <= 11                       # 2 s at 5 Hz
     assert s["achieved_hz"] == pytest.approx(5.0, rel=0.06)
     assert s["deadline_misses"] == 0
-    # the loop took ~10 of ~200 frames: the rest were dropped, never queued
-    assert s["dropped_frames"] >= 150
+    # the loop took ~10 of ~200 frames: the rest were dropped, never queued (a loaded machine's camera
+    # thread delivers fewer than 200, so the bound is relative to the frames taken)
+    assert s["dropped_frames"] >= 10 * s["frames"]
     g = pipe.grabber
     assert s["dropped_frames"] == g.delivered - s["frames"] - (1 if g._fresh else 0)
     # newest frame: the frame a tick takes is at most a few camera periods old
