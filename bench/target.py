@@ -93,6 +93,15 @@ CONFIGS = [
     # issue 15 lane 15i: the tracker's birth rule where the missing target could be (reid/birth_hint.py)
     ("no-birth-hint", "chosen, the tracker's birth rule (birth_quantile) everywhere, also where the missing target "
      "could be (tracks shared across identities)", {"target": {"birth_hint": False}}),
+    # issue 15 lane 15k: generalisation guards (reid/evidence.py, decision.py, own_track.py)
+    ("exit-all-edges", "chosen, the exit rule counts the image's top and bottom for every box (exit_tall_fraction 1: "
+     "the rule before lane 15k)", {"target": {"exit_tall_fraction": 1.0}}),
+    ("no-clear-gate", "chosen, the clear_candidate short cut for a track born anywhere inside the image (not only "
+     "in the lost target's gate)", {"target": {"clear_gate": False}}),
+    ("no-suspect-candidate", "chosen, a suspect own track is no model candidate (only the gate takes it back)",
+     {"target": {"own_suspect_candidate": False}}),
+    ("before-15k", "chosen with the three 15k guards off (the decision as on main d045a8f)",
+     {"target": {"exit_tall_fraction": 1.0, "clear_gate": False, "own_suspect_candidate": False}}),
     ("decision-before-15f", "chosen with the four 15f levers off (the decision as on main 6b5ec89)",
      {"target": {"clear_candidate": False, "track_calibration": False, "confirm_during_evidence": False,
                  "motion_in_grace": False}}),
@@ -102,7 +111,8 @@ CONFIGS = [
 TABLE = ["chosen", "ocbp", "no-pseudo", "ocbp-no-pseudo", "delta-sim-0.5", "ocbp-delta-sim-0.5", "delta-sim-0.3",
          "ocbp-delta-sim-0.3", "model-after-exit", "no-track-evidence", "no-calibration", "no-overrule", "no-handover",
          "no-link", "no-exit-rule", "no-plausibility", "no-centring", "confirm-1", "no-grace", "no-clear-candidate",
-         "frame-calibration", "streak-after-evidence", "no-motion-in-grace", "no-own-jump", "no-birth-hint"]
+         "frame-calibration", "streak-after-evidence", "no-motion-in-grace", "no-own-jump", "no-birth-hint",
+         "exit-all-edges", "no-clear-gate", "no-suspect-candidate"]
 KEYS = ("mean_success_rate", "mean_reid_success_rate", "wrong_reidentifications", "correct_reidentifications",
         "false_target_frames", "median_reacquire_s", "min_reid_success_rate_100", "returns",
         "returns_never_reacquired")

@@ -190,3 +190,57 @@ def test_a_new_track_is_not_singled_out_when_another_candidate_scored_high_besid
         if sm.state != LOST:
             break
     assert k == 9 and sm.target_id == 9 and not sm.ledger.unanimous(9) and sm.rejected["track_evidence"] >= 7
+
+
+def close(i, x, det=0):
+    """A person at 1 m from a camera at person height: the box runs from the image's top to its bottom."""
+    return Track(id=i, box=np.array([x, 0.0, x + 200.0, 480.0]), score=0.9, det_index=det)
+
+
+def test_a_close_target_cut_by_the_top_and_bottom_did_not_walk_out_but_one_at_a_side_may_have():
+    """The exit rule counts the top and bottom only for a box no taller than exit_tall_fraction
+    of the image: a close target lost in the middle of the image (hidden) is re-identified when
+    it comes back; lost at the left side it may have walked out (no model re-identification);
+    with every edge counting (1.0, the earlier rule) the mid-image loss was a walk-out too."""
+    outcomes = {}
+    for last_x, tall in ((220.0, 0.5), (2.0, 0.5), (220.0, 1.0)):
+        sm = TargetStateMachine(settings(exit_tall_fraction=tall))
+        a = close(1, last_x)
+        sm.select(1, [a])
+        for k in range(3):
+            sm.step([a], IMG, False, t=0.2 * k)
+        c = close(9, 240.0)
+        for k in range(6):
+            t = 0.6 + 0.2 * k
+            sm.step([c], IMG, True, t=t)
+            sm.apply_scores(sm.generation, {9: 0.99}, [c], t=t)
+        outcomes[(last_x, tall)] = (sm.state, dict(sm.rejected))
+    assert outcomes[(220.0, 0.5)][0] == REIDENTIFIED
+    assert outcomes[(2.0, 0.5)] == (LOST, {"left_view": 6})
+    assert outcomes[(220.0, 1.0)] == (LOST, {"left_view": 6})
+    # a small box at the bottom (an elevated camera: a person walking out there) still counts
+    sm = TargetStateMachine(settings())
+    low = Track(id=1, box=np.array([300.0, 300.0, 360.0, 479.0]), score=0.9, det_index=0)
+    sm.select(1, [low])
+    sm.step([low], IMG, False, t=0.0)
+    assert sm.evidence.left_view(IMG, sm.settings.target.exit_margin)
+
+
+def test_a_stranger_born_away_from_where_the_target_vanished_is_no_clear_candidate():
+    """The target is lost at x 300 (hidden mid-image); 1.2 s later a stranger steps out from
+    behind an occluder 2.4 m away (within walking reach: plausible), alone, scored high for 3
+    frames and then not: with the clear_candidate short cut alone it was re-identified on its
+    3rd frame (a wrong re-identification); with clear_gate it must earn the full evidence and
+    is not re-identified. A track born where the target vanished keeps the short cut, and the
+    stranger scored high throughout earns the full evidence (10 frames)."""
+    fast = dict(confirm_frames=3, track_min_frames=10, clear_candidate=True, plausibility=True)
+    stranger = [0.99, 0.99, 0.99] + [0.3] * 9
+    for gate, expect in ((False, 2), (True, None)):
+        sm = TargetStateMachine(settings(**fast, clear_gate=gate))
+        t0 = lose_target(sm) + 1.0
+        assert scored(sm, 9, 560.0, stranger, t0) == expect
+        assert sm.state == (LOST if expect is None else REIDENTIFIED)
+    sm = TargetStateMachine(settings(**fast))
+    assert scored(sm, 9, 560.0, [0.99] * 12, lose_target(sm) + 1.0) == 9
+    sm = TargetStateMachine(settings(**fast))
+    assert scored(sm, 9, 330.0, [0.99] * 12, lose_target(sm) + 1.0) == 2

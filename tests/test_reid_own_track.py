@@ -143,3 +143,50 @@ def test_a_birth_within_reach_is_linked_only_when_it_clearly_looks_like_the_targ
     assert outcomes["clear"][0] == REIDENTIFIED
     state, margin, rejected = outcomes["thin"]
     assert 0.0 < margin < 0.1 and state == LOST and rejected.get("link_appearance") == 1
+
+
+# ------------------------------------------------------------------------- a false alarm's way back
+
+def _false_alarm_then_walk_on(sm, score: float, until: float = 9.0):
+    """The first test's scene with the walker 1.2 m nearer the camera (its feet 120 px lower):
+    at t 2 s the target's coasting track is matched where the walker is predicted, and the
+    person on it walks on along the walker's predicted path (right at 1 m/s), never within
+    the target's gate (capped at 1.5 m; 1.56 m off at the jump), while the walker's track stays
+    hidden (the tracker keeps reporting it unmatched); the model scores the track ``score`` in
+    every frame it is a candidate. Returns the frames' plans."""
+    _stand_while_someone_walks_past(sm, walker_dy=120.0)
+    plans = []
+    for j in range(int(round((until - 2.0) / 0.2)) + 1):
+        t = 2.0 + 0.2 * j
+        x = 100.0 + 100.0 * t
+        tracks = [box_track(1, x, 0, y=220.0), box_track(2, x - 40.0, None, y=220.0)]
+        sm.apply_scores(sm.generation, {1: score} if plans and 1 in plans[-1].candidates else {}, tracks, t=t)
+        plans.append(sm.step(tracks, IMG, True, t=t))
+        if sm.state != LOST:
+            break
+    return plans
+
+
+def test_a_false_alarm_is_no_loss_for_good_the_suspect_track_is_a_model_candidate():
+    """A false alarm (the person on the target's own track after the jump is the target: the
+    model scores it 0.99) whose track never enters the target's gate, with the hidden walker
+    explaining it for the tracker's max age: the gate never takes the track back, so before own_suspect_candidate the target
+    was lost for good (the track never a candidate). Now it is scored and, after the full
+    track-level evidence (track_min_frames 10; it was born before the loss: no clear candidate),
+    re-identified: the target's again, measured, no longer suspect, and not flagged again at
+    once. Scored 0.1 (a real switch onto a stranger) it never is; with the setting off it is
+    never a candidate (the earlier rule)."""
+    sm = machine(calibration=False)
+    plans = _false_alarm_then_walk_on(sm, 0.99)
+    assert sm.guard.jumps == 1 and 1 in plans[1].candidates
+    assert sm.state == REIDENTIFIED and sm.target_id == 1 and sm.guard.suspect is None
+    assert sm.ledger.counts(1) == (10, 10) and sm.rejected.get("track_evidence", 0) >= 7
+    t = 2.0 + 0.2 * len(plans)
+    plan = sm.step([box_track(1, 100.0 + 100.0 * t, 0, y=220.0), box_track(2, 0.0, None)], IMG, True, t=t)
+    assert sm.state == REIDENTIFIED and plan.sample is not None and sm.last_seen_t == t and sm.guard.jumps == 1
+    stranger = machine(calibration=False)
+    _false_alarm_then_walk_on(stranger, 0.1)
+    assert stranger.state == LOST and stranger.guard.suspect == 1 and stranger.reidentifications == 0
+    before = machine(calibration=False, own_suspect_candidate=False)
+    plans = _false_alarm_then_walk_on(before, 0.99)
+    assert before.state == LOST and before.guard.suspect == 1 and not any(1 in p.candidates for p in plans)

@@ -26,6 +26,11 @@ every frame since while no other candidate was, needs only the ``confirm_frames`
 its evidence covers its whole life (it was never low; no one else looked like the target),
 so waiting ``track_min_frames`` adds nothing the share could refuse. A track that was ever
 low, or shared a frame with another high candidate, waits for the full track-level evidence.
+With ``clear_gate`` the short cut also needs the track born where the lost target could come
+back out (:meth:`~edge_app.reid.evidence.Evidence.birth_in_gate`: the gate grown with the time
+lost around its last sighting or its walk): a stranger who steps out from behind an occluder
+elsewhere within walking reach, alone and scored high while the target is gone, has to earn
+the full evidence.
 
 Where the target left: when it was last seen at the image border (``exit_margin``) it may
 have walked out, and the people who walk in there later are strangers the model has never
@@ -106,7 +111,9 @@ def singled_out(ledger: ScoreLedger, evidence, ts, track_id: int, birth) -> bool
     if not ts.clear_candidate or birth is None or evidence.last_t is None:
         return False
     sighting, at_border = birth
-    return not at_border and sighting[0] > evidence.last_t and ledger.unanimous(track_id)
+    if at_border or sighting[0] <= evidence.last_t or not ledger.unanimous(track_id):
+        return False
+    return not ts.clear_gate or evidence.birth_in_gate(sighting)
 
 
 def model_objection(ledger: ScoreLedger, evidence, ts, track_id: int, image_shape, birth=None) -> Optional[str]:

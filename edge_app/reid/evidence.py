@@ -71,6 +71,22 @@ def _gate_distance(history, cand, t: float, person_height_m: float) -> float:
     return float(np.linalg.norm(q - (p1 + v * max(t - t1, 0.0)))) / scale
 
 
+def at_border(box, image_shape, margin: float, tall_fraction: float = 1.0) -> bool:
+    """Whether ``box`` lies within ``margin`` (a fraction of the image size) of a border where
+    a person can walk out of (or into) the image. The sides always count; the top and bottom
+    only for a box no taller than ``tall_fraction`` of the image: a taller box cut by them is a
+    close person the frame cuts (a camera at person height frames a person at 1 m from head to
+    shins), not one walking out."""
+    if image_shape is None:
+        return False
+    h, w = image_shape[:2]
+    if box[0] <= margin * w or box[2] >= (1 - margin) * w:
+        return True
+    if box[3] - box[1] > tall_fraction * h:
+        return False
+    return bool(box[1] <= margin * h or box[3] >= (1 - margin) * h)
+
+
 class Evidence:
     """What the state machine learns about the target while it is visible (see module doc)."""
 
@@ -151,14 +167,25 @@ class Evidence:
         return float(np.linalg.norm(v_c - v_t))
 
     def left_view(self, image_shape, margin: float) -> bool:
-        """Whether the target may have walked out of the image: its last box within
-        ``margin`` (a fraction of the image size) of a border. (Its prediction leaving the
-        image is no sign: a person who stopped or turned behind an occluder is predicted out.)"""
-        b = self.last_box
-        if b is None or image_shape is None:
+        """Whether the target may have walked out of the image: its last box at a border
+        (:func:`at_border`). (Its prediction leaving the image is no sign: a person who stopped
+        or turned behind an occluder is predicted out.)"""
+        return self.last_box is not None and at_border(self.last_box, image_shape, margin, self.s.exit_tall_fraction)
+
+    def birth_in_gate(self, sighting: tuple) -> bool:
+        """Whether a track first seen at ``sighting`` ``(t, xyz or None, foot px, px per m)`` was
+        born inside the target's gate at that time (:meth:`gate_radius`) around where it was last
+        seen or where its constant-velocity walk leads: a person who stopped or turned behind an
+        occluder comes out where they went in, one who walked on where the walk leads."""
+        if not self.history:
             return False
-        h, w = image_shape[:2]
-        return bool(b[0] <= margin * w or b[1] <= margin * h or b[2] >= (1 - margin) * w or b[3] >= (1 - margin) * h)
+        metric = sighting[1] is not None and all(h[1] is not None for h in self.history)
+        k, scale = (1, 1.0) if metric else (2, (self.history[-1][3] + sighting[3]) / 2.0)
+        (t0, p0), (t1, p1) = (self.history[0][0], self.history[0][k]), (self.history[-1][0], self.history[-1][k])
+        v = (p1 - p0) / (t1 - t0) if t1 - t0 > 1e-6 else 0.0 * p1
+        q = np.asarray(sighting[k], np.float64)
+        d = min(np.linalg.norm(q - p1), np.linalg.norm(q - (p1 + v * max(sighting[0] - t1, 0.0)))) / max(scale, 1e-6)
+        return bool(d <= self.gate_radius(sighting[0]))
 
     def predicted_gate(self, cand, t: Optional[float]) -> bool:
         """Whether ``cand`` stands inside the target's predicted gate at time ``t``

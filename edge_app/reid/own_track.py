@@ -17,7 +17,15 @@ track is *suspect*. A suspect track is shown to the state machine as unmatched (
 sighting, no training sample, no gallery descriptor, no re-identification candidate) until
 a frame where it stands inside the target's predicted gate (``Evidence.predicted_gate``)
 within ``handover_s`` of the last trusted sighting and no hidden person explains it better.
-The rule needs positions only (no descriptors): it holds on any detector. No threads.
+The rule needs positions only (no descriptors): it holds on any detector.
+
+A false alarm must not be a loss for good: the gate takes a suspect track back only within
+``handover_s``, and a hidden person who stays near the target for longer would keep it
+masked while the target walks on it. With ``own_suspect_candidate`` the suspect track is
+also scored as an ordinary re-identification candidate (:meth:`candidates`, :meth:`scoring_view`)
+under the model's full track-level evidence (it was born before the loss, so it never
+qualifies as a clear candidate); re-identified, it is the target's again (:meth:`adopt`).
+No threads.
 """
 from __future__ import annotations
 
@@ -39,6 +47,7 @@ class OwnTrackGuard:
         self.suspect: Optional[int] = None   # the target's track id shown unmatched
         self.jumped = False                  # this step flagged a jump
         self.jumps = 0
+        self._suspect_matched = False        # the suspect track is matched to a detection this step
 
     def mask(self, tracks) -> list:
         """``tracks`` with the suspect track shown unmatched (``det_index`` None)."""
@@ -46,6 +55,24 @@ class OwnTrackGuard:
             return list(tracks)
         return [replace(tr, det_index=None) if tr.id == self.suspect and tr.det_index is not None else tr
                 for tr in tracks]
+
+    def scoring_view(self, tracks) -> list:
+        """``tracks`` as re-identification candidates: with ``own_suspect_candidate`` the suspect
+        track is shown matched (a candidate like any other), else :meth:`mask`'s view."""
+        return list(tracks) if self.s.own_suspect_candidate else self.mask(tracks)
+
+    def candidates(self, target_id: Optional[int]) -> list:
+        """The suspect track as a model candidate this step (``[id]`` or ``[]``): it is the
+        target's (``target_id``) and matched, with ``own_suspect_candidate`` on."""
+        ok = self.s.own_suspect_candidate and self._suspect_matched and self.suspect == target_id
+        return [self.suspect] if ok and self.suspect is not None else []
+
+    def adopt(self, track_id: int, step: int) -> None:
+        """``track_id`` was re-identified as the target at ``step``: no longer suspect, and its
+        next match is no re-match after a coast (the jump check does not run at once again)."""
+        if self.suspect == track_id:
+            self.suspect = None
+        self._last_step[track_id] = step
 
     def screen(self, tracks, t: Optional[float], step: int, target_id: Optional[int], evidence, own: set,
                lifetime_s: float) -> list:
@@ -56,6 +83,7 @@ class OwnTrackGuard:
         self.jumped = False
         vis = {tr.id: tr for tr in tracks if tr.det_index is not None}
         cand = vis.get(target_id) if target_id is not None else None
+        self._suspect_matched = self.suspect is not None and self.suspect in vis
         if t is not None and cand is not None and evidence.history:
             if self.suspect == target_id:
                 if self._back(cand, t, evidence, vis, own, lifetime_s):

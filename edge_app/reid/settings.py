@@ -115,6 +115,11 @@ class TargetSettings:
     exit_margin: float = param(0.02, "handover: no handover when the target was last seen within this fraction "
                                "of the image size from a border (it may have walked out; a newcomer walks in "
                                "there)", min=0.0, max=0.5, source=OURS)
+    exit_tall_fraction: float = param(0.5, "exit rule (exit_margin; also births and losses at the border for the "
+                                      "tracklet link and clear_candidate): the image's top and bottom count only for "
+                                      "a box no taller than this fraction of the image height, the sides always (a "
+                                      "taller box cut by the top or bottom is a close person the frame cuts, not one "
+                                      "walking out; 1: every edge counts)", min=0.0, max=1.0, source=OURS)
     handover_max_gate_m: float = param(1.5, "handover: the predicted gate's radius grows no larger than this (m)",
                                        min=0.0, source="ours (set on PETS09-S2L1 with the demo tracker: 2.5 m "
                                        "handed the target to people crossing its path 1.6-1.9 m off)")
@@ -187,6 +192,10 @@ class TargetSettings:
                                   "the target's last sighting, above delta_reid in every scored frame while no other "
                                   "candidate was, needs only the confirm_frames streak, not track_min_frames (nobody "
                                   "competes)", source=OURS)
+    clear_gate: bool = param(True, "clear_candidate only for a track born inside the target's gate at its birth "
+                             "(gate_margin_m + handover_speed_error_mps * time lost, at most handover_max_gate_m) "
+                             "around its last sighting or its constant-velocity walk (false: anywhere inside "
+                             "the image)", source=OURS)
     model_after_exit: bool = param(False, "a model re-identification also after the target was last seen at the "
                                    "image border (exit_margin): people walking in there are strangers the model "
                                    "was never trained against", source=OURS)
@@ -213,6 +222,11 @@ class TargetSettings:
                                   "hidden track's predicted position is nearer the detection than this times "
                                   "the target's (the tracker's ID switch after a coast; 0: off)", min=0.0,
                                   source=OURS)
+    own_suspect_candidate: bool = param(True, "a suspect own track (own_jump_ratio) is also scored as an ordinary "
+                                        "model candidate under the full track-level evidence (born before the loss: "
+                                        "never a clear_candidate) and is the target's again when re-identified "
+                                        "(false: only the gate takes it back, within handover_s; a false alarm with "
+                                        "someone hidden nearby for longer is a loss for good)", source=OURS)
 
 
 @dataclass

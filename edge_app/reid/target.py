@@ -172,9 +172,9 @@ class TargetStateMachine:
             self.t = t
         if generation != self.generation or self.state != LOST:
             return
-        current = _visible(self.guard.mask(tracks))
-        if self.target_id in current:
+        if self.target_id in _visible(self.guard.mask(tracks)):
             return
+        current = _visible(self.guard.scoring_view(tracks))   # a suspect own track is a candidate too
         ts = self.settings.target
         margins = {i: self.evidence.appearance_margin(current[i], descriptors) for i in scores if i in current}
         self.ledger.add({i: s for i, s in scores.items() if i in current}, margins)
@@ -201,6 +201,7 @@ class TargetStateMachine:
             score, tid = max(ready)
             self.target_id, self.state, self.score = tid, REIDENTIFIED, float(score)
             self._own.add(tid)
+            self.guard.adopt(tid, self._frame)
             self.streak = {}
             self.reidentifications += 1
 
@@ -254,7 +255,7 @@ class TargetStateMachine:
                            or self._link(vis, t, descriptors, image_shape)):
             return plan
         if model_ready:
-            plan.candidates = candidates
+            plan.candidates = candidates + self.guard.candidates(self.target_id)
         return plan
 
     def _motion_in_grace(self, vis: dict, t, descriptors, boxes, image_shape, workers_ok: bool) -> bool:

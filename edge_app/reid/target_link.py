@@ -31,7 +31,7 @@ from typing import Optional
 
 import numpy as np
 
-from edge_app.reid.evidence import _ground
+from edge_app.reid.evidence import _ground, at_border
 
 
 def _dist(a: tuple, b: tuple) -> float:
@@ -39,14 +39,6 @@ def _dist(a: tuple, b: tuple) -> float:
     if a[1] is not None and b[1] is not None:
         return float(np.linalg.norm(a[1] - b[1]))
     return float(np.linalg.norm(a[2] - b[2])) / max((a[3] + b[3]) / 2.0, 1e-6)
-
-
-def _at_border(box, image_shape, margin: float) -> bool:
-    if image_shape is None:
-        return False
-    h, w = image_shape[:2]
-    return bool(box[0] <= margin * w or box[1] <= margin * h or box[2] >= (1 - margin) * w
-                or box[3] >= (1 - margin) * h)
 
 
 class TrackLinker:
@@ -63,7 +55,8 @@ class TrackLinker:
         if t is None:
             return
         for i, tr in vis.items():
-            rec = ((t,) + _ground(tr, self.s.person_height_m), _at_border(tr.box, image_shape, self.s.exit_margin))
+            rec = ((t,) + _ground(tr, self.s.person_height_m), at_border(tr.box, image_shape, self.s.exit_margin,
+                                                                           self.s.exit_tall_fraction))
             self.first.setdefault(i, rec)
             self.last[i] = rec
         if len(self.last) > self.cap:
