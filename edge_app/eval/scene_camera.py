@@ -104,7 +104,7 @@ def following_poses(target: Trajectory, times: np.ndarray, fallback_heading: np.
             goal = target.at(t)
             to_goal = goal - pos
             dist = float(np.hypot(*to_goal))
-            bearing = math.atan2(float(to_goal[1]), float(to_goal[0])) - yaw
+            bearing = math.atan2(float(to_goal[1]), float(to_goal[0])) - yaw + _look_away(t - float(times[0]), s)
             bearing = math.atan2(math.sin(bearing), math.cos(bearing))
             away = (target.at(t + dt) - goal) / dt @ (to_goal / max(dist, 1e-9))
             v_cmd = np.clip((away + (dist - s.follow_distance_m) / tau) * math.cos(bearing),
@@ -116,6 +116,23 @@ def following_poses(target: Trajectory, times: np.ndarray, fallback_heading: np.
             yaw += w * dt
         poses.append(_pose(pos, np.array([math.cos(yaw), math.sin(yaw)]), s))
     return poses
+
+
+def _look_away(t: float, s: ScenesSettings) -> float:
+    """The heading offset (rad) the following robot turns to at ``t`` s into the window
+    (``look_away_s``): it looks elsewhere for ``look_away_hold_s``, then at the target again."""
+    if s.look_away_s <= 0 or not s.look_away_s <= t < s.look_away_s + s.look_away_hold_s:
+        return 0.0
+    return math.radians(s.look_away_deg)
+
+
+def look_away_window(s: ScenesSettings) -> Optional[tuple[float, float]]:
+    """``(start, end)`` s into the window where the target may be out of view because the
+    robot looked away (the hold plus as long again to turn back and find it), or None."""
+    if s.look_away_s <= 0:
+        return None
+    turn_s = 2.0 * s.look_away_deg / max(s.follow_max_yaw_rate_dps, 1e-6)
+    return s.look_away_s, s.look_away_s + s.look_away_hold_s + turn_s
 
 
 def framing_pitch_deg(camera_height_m: float, person_height_m: float, distance_m: float) -> float:

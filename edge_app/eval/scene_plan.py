@@ -12,7 +12,7 @@ import numpy as np
 from edge_app.eval.sim import Scene
 from edge_app.eval.scenes_settings import ScenesSettings
 from edge_app.eval.sprites import CROWD, LOOK_ALIKE, TARGET, Sprite, SpriteBank
-from edge_app.eval.scene_camera import Trajectory, following_poses, still_pose
+from edge_app.eval.scene_camera import Trajectory, following_poses, look_away_window, still_pose
 from edge_app.eval.compositor import Placed, Rendered, place_person, render
 
 CROSSER_ID_BASE = 100_000   # ids of the walkers added to cross between camera and target
@@ -53,9 +53,22 @@ def _crossers(target: Trajectory, times, poses, s: ScenesSettings, rng, t_end: f
         half = s.crossing_length_m / 2
         dt = half / s.crossing_speed_mps
         pid = CROSSER_ID_BASE + k
-        out[pid] = Trajectory(pid, np.array([tk - dt, tk + dt]), np.stack([point - half * perp, point + half * perp]))
+        hold_t, hold_xy = _hold(target, times, poses, fi, s)
+        out[pid] = Trajectory(pid, np.r_[tk - dt, hold_t, hold_t[-1] + dt],
+                              np.vstack([point - half * perp, hold_xy, hold_xy[-1] + half * perp]))
         info.append({"id": pid, "t": round(tk - times[0], 3), "point": [round(float(v), 3) for v in point]})
     return out, info
+
+
+def _hold(target: Trajectory, times, poses, fi: int, s: ScenesSettings) -> tuple[np.ndarray, np.ndarray]:
+    """A crosser's positions while it walks in the line of sight (``crossing_hold_s`` from frame
+    ``fi`` on): the point at ``crossing_depth_fraction`` of the way from the camera to the
+    target, frame by frame (one point, frame ``fi``'s, without a hold)."""
+    n = int(round(s.crossing_hold_s * s.render_hz))
+    ks = range(fi, min(fi + n, len(times) - 1) + 1)
+    pts = [np.array([poses[j].x, poses[j].y]) + s.crossing_depth_fraction * (
+        target.at(float(times[j])) - np.array([poses[j].x, poses[j].y])) for j in ks]
+    return np.array([float(times[j]) for j in ks]), np.stack(pts)
 
 
 def plan_candidates(scene: Scene, trajs: dict, camera: str, s: ScenesSettings, rng):
@@ -132,7 +145,12 @@ def finish_plan(plan: Plan, s: ScenesSettings, rng, sim_settings) -> Optional[tu
     inside, seen = target_visibility(plan, s, sim_settings)
     if not inside[0]:
         return None
-    end = int(np.argmin(inside)) if not inside.all() else len(inside)   # first frame out of view
+    away = look_away_window(s)   # out of view because the robot looked away: the stay goes on
+    stay = inside.copy()
+    if away is not None:
+        rel = plan.times - plan.times[0]
+        stay |= (rel >= away[0]) & (rel < away[1])
+    end = int(np.argmin(stay)) if not stay.all() else len(stay)   # first frame out of view
     if end / s.render_hz < s.min_target_s:
         return None
     # A tail shows the target leaving the image; one that walked out of depth range is still

@@ -79,6 +79,16 @@ class ScenesSettings:
                                       source="typical walking speed")
     crossing_length_m: float = param(8.0, "length of a crossing distractor's straight walk", min=1.0,
                                      source=OURS)
+    crossing_hold_s: float = param(0.0, "a crossing distractor walks in the line of sight between camera and "
+                                   "target for this long before walking on (the target hidden in the middle of "
+                                   "the image; 0: it walks straight through)", min=0.0, source=OURS)
+    look_away_s: float = param(0.0, "'following' robot: this long after the window's start it turns away from the "
+                               "target by look_away_deg for look_away_hold_s, then follows again (the target "
+                               "leaves the image at a side and comes back; 0: never)", min=0.0, source=OURS)
+    look_away_deg: float = param(80.0, "'following' robot: how far it turns away (look_away_s)", min=0.0,
+                                 max=180.0, source=OURS)
+    look_away_hold_s: float = param(2.0, "'following' robot: how long it keeps looking away (look_away_s)",
+                                    min=0.0, source=OURS)
     look_alike_distractors: int = param(2, "other people (nearest the target) dressed as the ccf "
                                         "negatives, besides the crossing walkers", min=0, source=OURS)
     group_shared_style: float = param(0.5, "probability that all members of a group wear one clothing "
