@@ -100,8 +100,11 @@ CONFIGS = [
      "in the lost target's gate)", {"target": {"clear_gate": False}}),
     ("no-suspect-candidate", "chosen, a suspect own track is no model candidate (only the gate takes it back)",
      {"target": {"own_suspect_candidate": False}}),
-    ("before-15k", "chosen with the three 15k guards off (the decision as on main d045a8f)",
-     {"target": {"exit_tall_fraction": 1.0, "clear_gate": False, "own_suspect_candidate": False}}),
+    ("no-occluder", "chosen, a new track much larger than the target's last box may be handed the target "
+     "(occluder_ratio 0)", {"target": {"occluder_ratio": 0.0}}),
+    ("before-15k", "chosen with the 15k guards off (the decision as on main d045a8f)",
+     {"target": {"exit_tall_fraction": 1.0, "clear_gate": False, "own_suspect_candidate": False,
+                 "occluder_ratio": 0.0}}),
     ("decision-before-15f", "chosen with the four 15f levers off (the decision as on main 6b5ec89)",
      {"target": {"clear_candidate": False, "track_calibration": False, "confirm_during_evidence": False,
                  "motion_in_grace": False}}),
@@ -112,7 +115,7 @@ TABLE = ["chosen", "ocbp", "no-pseudo", "ocbp-no-pseudo", "delta-sim-0.5", "ocbp
          "ocbp-delta-sim-0.3", "model-after-exit", "no-track-evidence", "no-calibration", "no-overrule", "no-handover",
          "no-link", "no-exit-rule", "no-plausibility", "no-centring", "confirm-1", "no-grace", "no-clear-candidate",
          "frame-calibration", "streak-after-evidence", "no-motion-in-grace", "no-own-jump", "no-birth-hint",
-         "exit-all-edges", "no-clear-gate", "no-suspect-candidate"]
+         "exit-all-edges", "no-clear-gate", "no-suspect-candidate", "no-occluder"]
 KEYS = ("mean_success_rate", "mean_reid_success_rate", "wrong_reidentifications", "correct_reidentifications",
         "false_target_frames", "median_reacquire_s", "min_reid_success_rate_100", "returns",
         "returns_never_reacquired")

@@ -186,6 +186,8 @@ CONFIGS = [
     ("no-exit-rule", "motion re-ID also after the target was last seen at the image border", {"exit_margin": 0.0}),
     ("exit-all-edges", "the exit rule counts the image's top and bottom for every box (before lane 15k)",
      {"exit_tall_fraction": 1.0}),
+    ("no-occluder", "a new track much larger than the target's last box may be handed the target",
+     {"occluder_ratio": 0.0}),
     ("no-gate-cap", "the gate grows without its 1.5 m cap", {"handover_max_gate_m": 100.0}),
     ("gate-1.5mps", "gate growing at 1.5 m/s (not 1)", {"handover_speed_error_mps": 1.5}),
     ("no-heading", "no heading check on the gate handover", {"handover_heading_error_mps": 100.0}),

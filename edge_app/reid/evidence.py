@@ -172,6 +172,17 @@ class Evidence:
         or turned behind an occluder is predicted out.)"""
         return self.last_box is not None and at_border(self.last_box, image_shape, margin, self.s.exit_tall_fraction)
 
+    def occluder(self, cand) -> bool:
+        """Whether ``cand``'s box is wider or taller than ``occluder_ratio`` x the target's last
+        box: someone that much nearer the camera than where the target was, such as the person
+        who stepped in front of it and hid it (at 1 m, a person between camera and target stands
+        inside any gate around the target), not the target coming out where it was hidden."""
+        r, b = self.s.occluder_ratio, self.last_box
+        if r <= 0 or b is None:
+            return False
+        c = np.asarray(cand.box, np.float64)
+        return bool(c[2] - c[0] > r * max(b[2] - b[0], 1e-6) or c[3] - c[1] > r * max(b[3] - b[1], 1e-6))
+
     def birth_in_gate(self, sighting: tuple) -> bool:
         """Whether a track first seen at ``sighting`` ``(t, xyz or None, foot px, px per m)`` was
         born inside the target's gate at that time (:meth:`gate_radius`) around where it was last

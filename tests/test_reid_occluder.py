@@ -1,0 +1,47 @@
+"""A close target hidden by someone who steps in front of it (reid.evidence occluder_ratio):
+the one who hid it stands inside any gate around the target, but its box is much larger."""
+import numpy as np
+
+from edge_app.reid.settings import ReIDSettings, TargetSettings
+from edge_app.reid.target import LOST, REIDENTIFIED, TargetStateMachine
+from edge_app.types import Track
+
+IMG = (480, 640, 3)
+
+
+def person(i, x1, x2, det=0):
+    """Cut by the image's top and bottom: a person about 1 m from a camera at person height."""
+    return Track(id=i, box=np.array([x1, 0.0, x2, 480.0]), score=0.9, det_index=det)
+
+
+def _hide_close_target(sm):
+    """The target (140 px wide) stands mid-image from t 0 to 1 s, then is hidden (unmatched)."""
+    for k in range(11):
+        t = 0.2 * k
+        a = person(1, 250.0, 390.0, 0 if t <= 1.0 else None)
+        if k == 0:
+            sm.select(1, [a])
+        sm.step([a], IMG, False, t=t)
+
+
+def test_the_person_who_stepped_in_front_of_a_close_target_is_not_handed_it():
+    """After the loss a new track 285 px wide (2x the target's width: nearer the camera) stands
+    where the target was, alone in the gate: with occluder_ratio 0 (off) it was handed the
+    target (a wrong re-identification); at 1.5 it is refused, and once it has walked out at a side
+    the target coming out where it was hidden (150 px wide) is handed over."""
+    outcomes = {}
+    for ratio in (0.0, 1.5):
+        sm = TargetStateMachine(ReIDSettings(target=TargetSettings(calibration=False, occluder_ratio=ratio)),
+                                track_lifetime_s=0.0)
+        _hide_close_target(sm)
+        for k in range(2):
+            sm.step([person(9, 166.0, 451.0)], IMG, False, t=2.4 + 0.2 * k)
+        outcomes[ratio] = (sm.state, sm.target_id, dict(sm.rejected))
+        if ratio:   # the one in front walks out at the left side; the target comes out
+            sm.step([person(9, 0.0, 230.0)], IMG, False, t=2.8)
+            for k in range(2):
+                sm.step([person(10, 245.0, 395.0)], IMG, False, t=3.0 + 0.2 * k)
+            assert sm.state == REIDENTIFIED and sm.target_id == 10
+    assert outcomes[0.0][:2] == (REIDENTIFIED, 9)
+    state, tid, rejected = outcomes[1.5]
+    assert state == LOST and tid == 1 and rejected.get("handover_occluder") == 2
