@@ -45,3 +45,24 @@ def test_the_person_who_stepped_in_front_of_a_close_target_is_not_handed_it():
     assert outcomes[0.0][:2] == (REIDENTIFIED, 9)
     state, tid, rejected = outcomes[1.5]
     assert state == LOST and tid == 1 and rejected.get("handover_occluder") == 2
+
+
+def test_the_model_does_not_reidentify_the_one_who_stepped_in_front_soon_after_the_loss():
+    """The model path: the same person in front (285 px wide), born inside the image after the
+    loss and scored 0.99 alone (a look-alike the model takes for the target), was re-identified
+    on its 3rd frame by the clear_candidate short cut with occluder_ratio 0; at 1.5 it is not
+    (rejected as the occluder in every scored frame within occluder_s)."""
+    for ratio, expect in ((0.0, REIDENTIFIED), (1.5, LOST)):
+        sm = TargetStateMachine(ReIDSettings(target=TargetSettings(
+            calibration=False, handover_s=0.0, link_s=0.0, occluder_ratio=ratio)), track_lifetime_s=0.0)
+        _hide_close_target(sm)
+        c = person(9, 166.0, 451.0)
+        for k in range(5):
+            t = 2.4 + 0.2 * k
+            sm.apply_scores(sm.generation, {9: 0.99}, [c], t=t)
+            sm.step([c], IMG, True, t=t)
+        assert sm.state == expect, ratio
+        if ratio:
+            assert sm.rejected.get("occluder") == 4 and sm.target_id == 1   # each scored frame while lost
+        else:
+            assert sm.target_id == 9

@@ -9,6 +9,9 @@ re-identified").
   be nearer the target's gallery than any other person's gallery by ``calib_margin``
   (cosine), after removing the mean descriptor of everyone seen (``centred``): the CNN's
   ReLU features are all positive, so raw cosines of different people sit near 1.
+- The one who hid the target (``occluder_ratio``): within ``occluder_s`` of the loss a
+  candidate whose box is much larger than the target's last box stands much nearer the
+  camera; at 1 m such a person (someone who stepped in between) is inside any gate.
 No threads; arrays only.
 """
 from __future__ import annotations
@@ -222,6 +225,8 @@ class Evidence:
         margin is judged over the candidate's track (edge_app.reid.decision), not here."""
         if self.s.plausibility and not self.plausible(cand, t):
             return "implausible"
+        if t is not None and self.last_t is not None and t - self.last_t <= self.s.occluder_s and self.occluder(cand):
+            return "occluder"   # soon after the loss: much nearer the camera than the target was
         if self.s.calibration:
             m = self.appearance_margin(cand, descriptors) if margin is None else margin
             if m is None:
