@@ -66,3 +66,20 @@ def test_the_model_does_not_reidentify_the_one_who_stepped_in_front_soon_after_t
             assert sm.rejected.get("occluder") == 4 and sm.target_id == 1   # each scored frame while lost
         else:
             assert sm.target_id == 9
+
+
+def test_a_box_is_judged_by_its_height_unless_both_are_cut_by_the_top_or_bottom():
+    """Uncut boxes: the width varies with the pose (ETH-Bahnhof: 32-54 px for one walker within a
+    second), so a box 1.7 x as wide but as tall is no occluder, one 1.6 x as tall is; boxes cut by
+    the image's top and bottom are judged by their width."""
+    from edge_app.reid.evidence import Evidence
+
+    ev = Evidence(TargetSettings())
+    far = lambda x1, w, h: Track(id=5, box=np.array([x1, 200.0, x1 + w, 200.0 + h]), score=0.9,  # noqa: E731
+                                 det_index=0)
+    ev.observe(far(300.0, 32.0, 100.0), [], None, 0.0)
+    assert not ev.occluder(far(300.0, 54.0, 104.0), IMG)
+    assert ev.occluder(far(300.0, 40.0, 160.0), IMG)
+    ev.observe(person(1, 250.0, 390.0), [], None, 1.0)
+    assert ev.occluder(person(9, 166.0, 451.0), IMG) and not ev.occluder(person(10, 245.0, 395.0), IMG)
+    assert not ev.occluder(person(9, 166.0, 451.0), None)   # no image: heights (both 480 px)

@@ -90,6 +90,14 @@ def at_border(box, image_shape, margin: float, tall_fraction: float = 1.0) -> bo
     return bool(box[1] <= margin * h or box[3] >= (1 - margin) * h)
 
 
+def _cut(box, image_shape, margin: float) -> bool:
+    """Whether ``box`` is cut by the image's top or bottom (within ``margin`` of its height)."""
+    if image_shape is None:
+        return False
+    h = image_shape[0]
+    return bool(box[1] <= margin * h or box[3] >= (1 - margin) * h)
+
+
 class Evidence:
     """What the state machine learns about the target while it is visible (see module doc)."""
 
@@ -175,16 +183,20 @@ class Evidence:
         or turned behind an occluder is predicted out.)"""
         return self.last_box is not None and at_border(self.last_box, image_shape, margin, self.s.exit_tall_fraction)
 
-    def occluder(self, cand) -> bool:
-        """Whether ``cand``'s box is wider or taller than ``occluder_ratio`` x the target's last
-        box: someone that much nearer the camera than where the target was, such as the person
-        who stepped in front of it and hid it (at 1 m, a person between camera and target stands
-        inside any gate around the target), not the target coming out where it was hidden."""
+    def occluder(self, cand, image_shape=None) -> bool:
+        """Whether ``cand``'s box is taller than ``occluder_ratio`` x the target's last box (wider,
+        where both are cut by the image's top or bottom: then the height says nothing): someone
+        that much nearer the camera than where the target was, such as the person who stepped in
+        front of it and hid it (at 1 m, a person between camera and target stands inside any gate
+        around the target), not the target coming out where it was hidden. A box's width varies
+        with the pose (ETH-Bahnhof: 32-54 px for one walker within a second), its height little."""
         r, b = self.s.occluder_ratio, self.last_box
         if r <= 0 or b is None:
             return False
         c = np.asarray(cand.box, np.float64)
-        return bool(c[2] - c[0] > r * max(b[2] - b[0], 1e-6) or c[3] - c[1] > r * max(b[3] - b[1], 1e-6))
+        if _cut(c, image_shape, self.s.exit_margin) and _cut(b, image_shape, self.s.exit_margin):
+            return bool(c[2] - c[0] > r * max(b[2] - b[0], 1e-6))
+        return bool(c[3] - c[1] > r * max(b[3] - b[1], 1e-6))
 
     def birth_in_gate(self, sighting: tuple) -> bool:
         """Whether a track first seen at ``sighting`` ``(t, xyz or None, foot px, px per m)`` was
@@ -219,13 +231,14 @@ class Evidence:
             return 2.0   # nobody else seen: the largest cosine margin
         return s_pos - float(np.max(self._centre(self.neg.rows()) @ c))
 
-    def reject(self, cand, descriptors, t: Optional[float], margin=None) -> Optional[str]:
+    def reject(self, cand, descriptors, t: Optional[float], margin=None, image_shape=None) -> Optional[str]:
         """Why ``cand`` may not be re-identified now (None: no objection). ``margin``: its
         :meth:`appearance_margin` when the caller has it. With ``track_calibration`` the
         margin is judged over the candidate's track (edge_app.reid.decision), not here."""
         if self.s.plausibility and not self.plausible(cand, t):
             return "implausible"
-        if t is not None and self.last_t is not None and t - self.last_t <= self.s.occluder_s and self.occluder(cand):
+        soon = t is not None and self.last_t is not None and t - self.last_t <= self.s.occluder_s
+        if soon and self.occluder(cand, image_shape):
             return "occluder"   # soon after the loss: much nearer the camera than the target was
         if self.s.calibration:
             m = self.appearance_margin(cand, descriptors) if margin is None else margin

@@ -124,8 +124,9 @@ class TargetSettings:
                                        min=0.0, source="ours (set on PETS09-S2L1 with the demo tracker: 2.5 m "
                                        "handed the target to people crossing its path 1.6-1.9 m off)")
     occluder_ratio: float = param(1.5, "gate handover, tracklet link, and a model re-identification within "
-                                  "occluder_s of the loss: a candidate whose box is wider or taller "
-                                  "than this times the target's last box is someone nearer the camera (the person who "
+                                  "occluder_s of the loss: a candidate whose box is taller (wider, where both are "
+                                  "cut by the image's top or bottom) than this times the target's last box is someone "
+                                  "nearer the camera (the person who "
                                   "stepped in front of the target and hid it: at 1 m such a person stands inside any "
                                   "gate around the target), not the target (0: off)", min=0.0, source=OURS)
     occluder_s: float = param(5.0, "occluder_ratio: how long after the loss a model re-identification is asked it "
