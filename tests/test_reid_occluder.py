@@ -83,3 +83,27 @@ def test_a_box_is_judged_by_its_height_unless_both_are_cut_by_the_top_or_bottom(
     ev.observe(person(1, 250.0, 390.0), [], None, 1.0)
     assert ev.occluder(person(9, 166.0, 451.0), IMG) and not ev.occluder(person(10, 245.0, 395.0), IMG)
     assert not ev.occluder(person(9, 166.0, 451.0), None)   # no image: heights (both 480 px)
+
+
+def test_a_track_is_judged_on_the_box_it_was_born_with():
+    """A moving camera approaching a hidden walker makes its box grow over seconds (ETH-Bahnhof:
+    1.6 x in 4.8 s): a track born as large as the target (100 px) whose box then grows to 1.7 x
+    is no occluder; one born 1.6 x as tall is one in every frame (scored 0.99 alone: the model
+    path, no motion rules)."""
+    far = lambda i, h: Track(id=i, box=np.array([300.0, 200.0, 340.0, 200.0 + h]), score=0.9,  # noqa: E731
+                             det_index=0)
+    for born, expect in ((100.0, REIDENTIFIED), (160.0, LOST)):
+        sm = TargetStateMachine(ReIDSettings(target=TargetSettings(
+            calibration=False, handover_s=0.0, link_s=0.0, plausibility=False)), track_lifetime_s=0.0)
+        for k in range(11):
+            a = far(1, 100.0) if k <= 5 else Track(id=1, box=np.array([300.0, 200.0, 340.0, 300.0]), score=0.9,
+                                                   det_index=None)
+            if k == 0:
+                sm.select(1, [a])
+            sm.step([a], IMG, False, t=0.2 * k)
+        for k in range(5):
+            t = 2.4 + 0.2 * k
+            c = far(9, born if k == 0 else 170.0)
+            sm.apply_scores(sm.generation, {9: 0.99}, [c], t=t)
+            sm.step([c], IMG, True, t=t)
+        assert sm.state == expect, born

@@ -9,8 +9,9 @@ re-identified").
   be nearer the target's gallery than any other person's gallery by ``calib_margin``
   (cosine), after removing the mean descriptor of everyone seen (``centred``): the CNN's
   ReLU features are all positive, so raw cosines of different people sit near 1.
-- The one who hid the target (``occluder_ratio``): within ``occluder_s`` of the loss a
-  candidate whose box is much larger than the target's last box stands much nearer the
+- The one who hid the target (``occluder_ratio``, :meth:`Evidence.occluder`; judged by the
+  state machine on a track's birth box, edge_app.reid.target_link): a track born within
+  ``occluder_s`` of the loss with a box much larger than the target's stands much nearer the
   camera; at 1 m such a person (someone who stepped in between) is inside any gate.
 No threads; arrays only.
 """
@@ -40,6 +41,9 @@ class Ring:
 
     def rows(self) -> np.ndarray:
         return np.zeros((0, 0), np.float32) if self.data is None else self.data[:self.n]
+
+
+OCCLUDER_SIGHTINGS = 10   # the target's size for the occluder check: its largest box of its last 10 sightings (2 s at 5 Hz)
 
 
 def _descriptor(track, descriptors) -> Optional[np.ndarray]:
@@ -111,9 +115,11 @@ class Evidence:
         self._sum: Optional[np.ndarray] = None
         self._count = 0
         self.history = collections.deque(maxlen=64)   # (t, xyz or None, foot px, px per m)
+        self.boxes = collections.deque(maxlen=OCCLUDER_SIGHTINGS)   # the target's last boxes (occluder)
 
     def observe(self, target, others: list, descriptors, t: Optional[float]) -> None:
         self.last_box = np.asarray(target.box, np.float64)
+        self.boxes.append(self.last_box)
         self.last_xyz = _finite_xyz(target)
         self.last_t = t
         if t is not None:
@@ -184,19 +190,23 @@ class Evidence:
         return self.last_box is not None and at_border(self.last_box, image_shape, margin, self.s.exit_tall_fraction)
 
     def occluder(self, cand, image_shape=None) -> bool:
-        """Whether ``cand``'s box is taller than ``occluder_ratio`` x the target's last box (wider,
-        where both are cut by the image's top or bottom: then the height says nothing): someone
+        """Whether ``cand``'s box is taller than ``occluder_ratio`` x the target's tallest box of its
+        last sightings (wider than its widest cut one, where ``cand`` and those are cut by the
+        image's top or bottom: then the height says nothing; ETH-Bahnhof: a target's last box is
+        often the part of it still seen beside whoever hides it): someone
         that much nearer the camera than where the target was, such as the person who stepped in
         front of it and hid it (at 1 m, a person between camera and target stands inside any gate
         around the target), not the target coming out where it was hidden. A box's width varies
         with the pose (ETH-Bahnhof: 32-54 px for one walker within a second), its height little."""
-        r, b = self.s.occluder_ratio, self.last_box
-        if r <= 0 or b is None:
+        r = self.s.occluder_ratio
+        if r <= 0 or not self.boxes:
             return False
         c = np.asarray(cand.box, np.float64)
-        if _cut(c, image_shape, self.s.exit_margin) and _cut(b, image_shape, self.s.exit_margin):
-            return bool(c[2] - c[0] > r * max(b[2] - b[0], 1e-6))
-        return bool(c[3] - c[1] > r * max(b[3] - b[1], 1e-6))
+        # the target's size over its last sightings: a target fading behind something shrinks first
+        cut = [b for b in self.boxes if _cut(b, image_shape, self.s.exit_margin)]
+        if _cut(c, image_shape, self.s.exit_margin) and cut:
+            return bool(c[2] - c[0] > r * max(max(b[2] - b[0] for b in cut), 1e-6))
+        return bool(c[3] - c[1] > r * max(max(b[3] - b[1] for b in self.boxes), 1e-6))
 
     def birth_in_gate(self, sighting: tuple) -> bool:
         """Whether a track first seen at ``sighting`` ``(t, xyz or None, foot px, px per m)`` was
@@ -231,15 +241,12 @@ class Evidence:
             return 2.0   # nobody else seen: the largest cosine margin
         return s_pos - float(np.max(self._centre(self.neg.rows()) @ c))
 
-    def reject(self, cand, descriptors, t: Optional[float], margin=None, image_shape=None) -> Optional[str]:
+    def reject(self, cand, descriptors, t: Optional[float], margin=None) -> Optional[str]:
         """Why ``cand`` may not be re-identified now (None: no objection). ``margin``: its
         :meth:`appearance_margin` when the caller has it. With ``track_calibration`` the
         margin is judged over the candidate's track (edge_app.reid.decision), not here."""
         if self.s.plausibility and not self.plausible(cand, t):
             return "implausible"
-        soon = t is not None and self.last_t is not None and t - self.last_t <= self.s.occluder_s
-        if soon and self.occluder(cand, image_shape):
-            return "occluder"   # soon after the loss: much nearer the camera than the target was
         if self.s.calibration:
             m = self.appearance_margin(cand, descriptors) if margin is None else margin
             if m is None:

@@ -123,15 +123,14 @@ class TargetSettings:
     handover_max_gate_m: float = param(1.5, "handover: the predicted gate's radius grows no larger than this (m)",
                                        min=0.0, source="ours (set on PETS09-S2L1 with the demo tracker: 2.5 m "
                                        "handed the target to people crossing its path 1.6-1.9 m off)")
-    occluder_ratio: float = param(1.5, "gate handover, tracklet link, and a model re-identification within "
-                                  "occluder_s of the loss: a candidate whose box is taller (wider, where both are "
-                                  "cut by the image's top or bottom) than this times the target's last box is someone "
+    occluder_ratio: float = param(1.5, "gate handover, tracklet link and model re-identification: a track born "
+                                  "within occluder_s of the loss with a box taller (wider, where both are cut by the "
+                                  "image's top or bottom) than this times the target's recent boxes is someone "
                                   "nearer the camera (the person who "
                                   "stepped in front of the target and hid it: at 1 m such a person stands inside any "
                                   "gate around the target), not the target (0: off)", min=0.0, source=OURS)
-    occluder_s: float = param(5.0, "occluder_ratio: how long after the loss a model re-identification is asked it "
-                              "(a walker changes its distance to the camera by 1.5 x only over seconds; = handover_s)",
-                              min=0.0, source=OURS)
+    occluder_s: float = param(5.0, "occluder_ratio: tracks born up to this long after the loss are judged, on the "
+                              "box they were born with (= handover_s)", min=0.0, source=OURS)
     handover_frames: int = param(2, "handover: frames in a row the same new track passes the gate checks",
                                  min=1, source=OURS)
     handover_clearance_m: float = param(1.0, "handover: an excluded track inside the gate must stand at least "

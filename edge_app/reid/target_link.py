@@ -34,6 +34,13 @@ import numpy as np
 from edge_app.reid.evidence import _ground, at_border
 
 
+class _Box:
+    """A box where the evidence expects a track."""
+
+    def __init__(self, box):
+        self.box = box
+
+
 def _dist(a: tuple, b: tuple) -> float:
     """Metres between two sightings ``(t, xyz or None, foot px, px per m)``."""
     if a[1] is not None and b[1] is not None:
@@ -49,6 +56,7 @@ class TrackLinker:
         self.cap = cap
         self.first: dict = {}   # id -> (sighting, at the border)
         self.last: dict = {}    # id -> (sighting, at the border)
+        self.birth_box: dict = {}   # id -> its box when first seen
 
     def observe(self, vis: dict, t: Optional[float], image_shape) -> None:
         """Record this frame's visible tracks (``vis``: id -> Track) at time ``t``."""
@@ -58,11 +66,25 @@ class TrackLinker:
             rec = ((t,) + _ground(tr, self.s.person_height_m), at_border(tr.box, image_shape, self.s.exit_margin,
                                                                            self.s.exit_tall_fraction))
             self.first.setdefault(i, rec)
+            self.birth_box.setdefault(i, np.asarray(tr.box, np.float64))
             self.last[i] = rec
         if len(self.last) > self.cap:
             for i in sorted(self.last, key=lambda k: self.last[k][0][0])[:len(self.last) - self.cap]:
                 self.last.pop(i, None)
                 self.first.pop(i, None)
+                self.birth_box.pop(i, None)
+
+    def born_occluder(self, tid: int, evidence, image_shape) -> bool:
+        """Whether track ``tid`` was born within ``occluder_s`` after the target's last sighting
+        with a box much larger than the target's (:meth:`~edge_app.reid.evidence.Evidence.occluder`):
+        the person who stepped in front of it. Judged on the box it was born with, once: a moving
+        camera approaching a hidden person makes its box grow over seconds (ETH-Bahnhof: 1.6 x in
+        4.8 s), the one who hid the target is that large at once."""
+        first, box = self.first.get(tid), self.birth_box.get(tid)
+        if first is None or box is None or evidence.last_t is None:
+            return False
+        gap = first[0][0] - evidence.last_t
+        return 0.0 < gap <= self.s.occluder_s and evidence.occluder(_Box(box), image_shape)
 
     def _reach(self, gap: float) -> float:
         return self.s.gate_margin_m + self.s.max_speed_mps * max(gap, 0.0)
