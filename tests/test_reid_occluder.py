@@ -107,3 +107,21 @@ def test_a_track_is_judged_on_the_box_it_was_born_with():
             sm.apply_scores(sm.generation, {9: 0.99}, [c], t=t)
             sm.step([c], IMG, True, t=t)
         assert sm.state == expect, born
+
+
+def test_a_track_born_as_the_occluder_that_shrinks_to_the_targets_size_is_a_candidate_again():
+    """Made scene zara01: the tracker's track of the one who stepped in front (285 px wide) slid
+    onto the target as it came out (150 px wide): once its box is the target's size it may be
+    re-identified (scored 0.99 alone); while it is that large, or cut by a side of the image
+    (its width says nothing), it may not."""
+    for boxes, expect in (([(166.0, 451.0)] * 2 + [(245.0, 395.0)] * 5, REIDENTIFIED),
+                          ([(166.0, 451.0)] * 2 + [(0.0, 230.0)] * 5, LOST)):
+        sm = TargetStateMachine(ReIDSettings(target=TargetSettings(
+            calibration=False, handover_s=0.0, link_s=0.0)), track_lifetime_s=0.0)
+        _hide_close_target(sm)
+        for k, (x1, x2) in enumerate(boxes):
+            t = 2.4 + 0.2 * k
+            c = person(9, x1, x2)
+            sm.apply_scores(sm.generation, {9: 0.99}, [c], t=t)
+            sm.step([c], IMG, True, t=t)
+        assert sm.state == expect, boxes[-1]

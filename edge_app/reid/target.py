@@ -191,7 +191,8 @@ class TargetStateMachine:
                 why = "excluded"
             else:
                 why = self.evidence.reject(current[i], descriptors, self.t, margins[i]) or \
-                    ("occluder" if self.linker.born_occluder(i, self.evidence, self._image_shape) else None)
+                    ("occluder" if self.linker.born_occluder(i, self.evidence, self._image_shape, current[i].box)
+                     else None)
             if why is None:
                 keep[i] = s
             else:
@@ -328,7 +329,7 @@ class TargetStateMachine:
         close = m is not None and m >= ts.handover_close_margin   # clearly nearer the target than anyone seen
         looks = overrule and close
         heading = self.evidence.heading_error(cand, self._frame_dt)
-        if self.linker.born_occluder(tid, self.evidence, self._image_shape):
+        if self.linker.born_occluder(tid, self.evidence, self._image_shape, cand.box):
             return "handover_occluder"          # much larger: nearer the camera, the one who hid the target
         if not looks and self.linker.competitor(tid, self._own, self.track_lifetime_s + max(ts.link_s, ts.handover_s)):
             return "handover_competitor"        # someone else hidden near its birth could be the new track
@@ -373,7 +374,7 @@ class TargetStateMachine:
         excluded = set(self._excluded) if ts.exclusion else set()
         tid, why = self.linker.candidate(self.evidence.history[-1], self._own, excluded,
                                          self.track_lifetime_s + ts.link_s, alive_s)
-        if tid is not None and tid in vis and self.linker.born_occluder(tid, self.evidence, image_shape):
+        if tid is not None and tid in vis and self.linker.born_occluder(tid, self.evidence, image_shape, vis[tid].box):
             tid, why = None, "link_occluder"   # much larger: nearer the camera, the one who hid the target
         if tid is None or tid not in vis:
             if why is not None:

@@ -74,17 +74,26 @@ class TrackLinker:
                 self.first.pop(i, None)
                 self.birth_box.pop(i, None)
 
-    def born_occluder(self, tid: int, evidence, image_shape) -> bool:
-        """Whether track ``tid`` was born within ``occluder_s`` after the target's last sighting
-        with a box much larger than the target's (:meth:`~edge_app.reid.evidence.Evidence.occluder`):
-        the person who stepped in front of it. Judged on the box it was born with, once: a moving
-        camera approaching a hidden person makes its box grow over seconds (ETH-Bahnhof: 1.6 x in
-        4.8 s), the one who hid the target is that large at once."""
-        first, box = self.first.get(tid), self.birth_box.get(tid)
-        if first is None or box is None or evidence.last_t is None:
+    def born_occluder(self, tid: int, evidence, image_shape, box=None) -> bool:
+        """Whether track ``tid`` (now at ``box``) is the person who stepped in front of the target:
+        born within ``occluder_s`` after the target's last sighting with a box much larger than
+        the target's (:meth:`~edge_app.reid.evidence.Evidence.occluder`), and still that large now
+        (or cut by a side of the image, where its width says nothing). Judged on the box it was
+        born with: a moving camera approaching a hidden person makes its box grow over seconds
+        (ETH-Bahnhof: 1.6 x in 4.8 s), the one who hid the target is that large at once. A track
+        that shrinks to the target's size is no longer one (made scene zara01: the tracker moved
+        the occluder's track onto the target as it came out)."""
+        first, born = self.first.get(tid), self.birth_box.get(tid)
+        if first is None or born is None or evidence.last_t is None:
             return False
         gap = first[0][0] - evidence.last_t
-        return 0.0 < gap <= self.s.occluder_s and evidence.occluder(_Box(box), image_shape)
+        if not (0.0 < gap <= self.s.occluder_s and evidence.occluder(_Box(born), image_shape)):
+            return False
+        if box is None or image_shape is None:
+            return True
+        w = image_shape[1]
+        side = box[0] <= self.s.exit_margin * w or box[2] >= (1 - self.s.exit_margin) * w
+        return bool(side or evidence.occluder(_Box(np.asarray(box, np.float64)), image_shape))
 
     def _reach(self, gap: float) -> float:
         return self.s.gate_margin_m + self.s.max_speed_mps * max(gap, 0.0)
