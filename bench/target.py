@@ -102,7 +102,8 @@ CONFIGS = [
      {"target": {"own_suspect_candidate": False}}),
     ("no-occluder", "chosen, a new track much larger than the target's last box may be handed the target "
      "(occluder_ratio 0)", {"target": {"occluder_ratio": 0.0}}),
-    ("before-15k", "chosen with the 15k guards off (the decision as on main d045a8f)",
+    ("before-15k", "chosen with the 15k guards off (exit rule on every edge, no clear gate, no suspect candidate, no "
+     "occluder check)",
      {"target": {"exit_tall_fraction": 1.0, "clear_gate": False, "own_suspect_candidate": False,
                  "occluder_ratio": 0.0}}),
     ("decision-before-15f", "chosen with the four 15f levers off (the decision as on main 6b5ec89)",
