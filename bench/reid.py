@@ -13,7 +13,7 @@
    Three conditions: workers idle; busy without the idle gate; busy with it (the default,
    runtime/idle_gate.py: the workers start work only in the loop's idle window).
 
-Usage: python bench/reid.py [--models models] [--quick] [--loop-only] [--frames 30] [--blocks 3]
+Usage: python bench/reid.py [--models models] [--quick] [--loop-only] [--frames 60] [--blocks 5]
 """
 from __future__ import annotations
 
@@ -337,8 +337,9 @@ def main(argv=None) -> int:
     ap.add_argument("--models", default=str(ROOT / "models"))
     ap.add_argument("--quick", action="store_true", help="fewer seeds and frames")
     ap.add_argument("--loop-only", action="store_true", help="only the main-loop figure, printed (nothing written)")
-    ap.add_argument("--frames", type=int, default=30, help="main loop: frames per block and condition")
-    ap.add_argument("--blocks", type=int, default=3, help="main loop: blocks of the three conditions")
+    ap.add_argument("--frames", type=int, default=60, help="main loop: frames per block and condition "
+                    "(300 per condition by default: the p95 of a few dozen frames is too coarse for a 10 %% goal)")
+    ap.add_argument("--blocks", type=int, default=5, help="main loop: blocks of the three conditions")
     ap.add_argument("--loop-hz", type=float, default=None,
                     help="main loop: another rate than runtime.rate_hz (a check of the gate where a loaded "
                          "machine leaves no idle window at 5 Hz; not the goal's figure)")
