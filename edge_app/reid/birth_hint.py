@@ -29,6 +29,7 @@ from typing import Optional
 
 import numpy as np
 
+from edge_app.reid.evidence import reach_m
 from edge_app.reid.target import LOST
 from edge_app.tracking.birth_hint import BirthHint
 
@@ -49,5 +50,5 @@ def birth_hint(machine, t: Optional[float], image_shape) -> Optional[BirthHint]:
         return None   # walked out: newcomers walk in there, and nothing could re-identify it
     b = np.asarray(ev.last_box, np.float64)
     return BirthHint(foot=((b[0] + b[2]) / 2.0, float(b[3])), height_px=float(b[3] - b[1]),
-                     reach_m=min(ts.gate_margin_m + ts.max_speed_mps * max(gap, 0.0), ts.birth_hint_max_m),
+                     reach_m=min(reach_m(ts, gap), ts.birth_hint_max_m),
                      person_height_m=ts.person_height_m)

@@ -18,9 +18,12 @@ No threads; arrays only.
 from __future__ import annotations
 
 import collections
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
+
+from edge_app.tracking.birth_hint import feet_within
 
 
 class Ring:
@@ -78,6 +81,28 @@ def _gate_distance(history, cand, t: float, person_height_m: float) -> float:
     return float(np.linalg.norm(q - (p1 + v * max(t - t1, 0.0)))) / scale
 
 
+@dataclass
+class TrackBox:
+    """A box (and its camera-frame position, if known) where the evidence checks expect a track."""
+
+    box: np.ndarray
+    xyz: Optional[np.ndarray] = None
+
+
+def reach_m(s, gap: float) -> float:
+    """How far (m) a person can have walked in ``gap`` seconds (``s``: the target settings):
+    ``gate_margin_m + max_speed_mps x gap``."""
+    return s.gate_margin_m + s.max_speed_mps * max(gap, 0.0)
+
+
+def at_side(box, image_shape, margin: float) -> bool:
+    """Whether ``box`` lies within ``margin`` (a fraction of the image width) of its left or right side."""
+    if image_shape is None:
+        return False
+    w = image_shape[1]
+    return bool(box[0] <= margin * w or box[2] >= (1 - margin) * w)
+
+
 def at_border(box, image_shape, margin: float, tall_fraction: float = 1.0) -> bool:
     """Whether ``box`` lies within ``margin`` (a fraction of the image size) of a border where
     a person can walk out of (or into) the image. The sides always count; the top and bottom
@@ -86,9 +111,9 @@ def at_border(box, image_shape, margin: float, tall_fraction: float = 1.0) -> bo
     shins), not one walking out."""
     if image_shape is None:
         return False
-    h, w = image_shape[:2]
-    if box[0] <= margin * w or box[2] >= (1 - margin) * w:
+    if at_side(box, image_shape, margin):
         return True
+    h = image_shape[0]
     if box[3] - box[1] > tall_fraction * h:
         return False
     return bool(box[1] <= margin * h or box[3] >= (1 - margin) * h)
@@ -144,15 +169,13 @@ class Evidence:
     def plausible(self, cand, t: Optional[float]) -> bool:
         if t is None or self.last_t is None or self.last_box is None:
             return True
-        reach_m = self.s.gate_margin_m + self.s.max_speed_mps * max(t - self.last_t, 0.0)
+        reach = reach_m(self.s, t - self.last_t)
         xyz = _finite_xyz(cand)
         if xyz is not None and self.last_xyz is not None:
-            return bool(float(np.linalg.norm(xyz - self.last_xyz)) <= reach_m)
-        b, last = np.asarray(cand.box, np.float64), self.last_box
-        feet = np.array([(b[0] + b[2]) / 2.0, b[3]])
-        last_feet = np.array([(last[0] + last[2]) / 2.0, last[3]])
-        px_per_m = ((b[3] - b[1]) + (last[3] - last[1])) / 2.0 / self.s.person_height_m
-        return bool(float(np.linalg.norm(feet - last_feet)) <= reach_m * float(px_per_m))
+            return bool(float(np.linalg.norm(xyz - self.last_xyz)) <= reach)
+        last = self.last_box
+        return bool(feet_within(cand.box, ((last[0] + last[2]) / 2.0, last[3]), last[3] - last[1], reach,
+                                self.s.person_height_m)[0])
 
     def gate_radius(self, t: Optional[float]) -> float:
         """The predicted gate's radius (m) at ``t``: ``gate_margin_m + handover_speed_error_mps

@@ -24,7 +24,7 @@ import numpy as np
 
 from edge_app.reid.decision import ScoreLedger
 from edge_app.reid.decision import ready as model_ready
-from edge_app.reid.evidence import Evidence
+from edge_app.reid.evidence import Evidence, TrackBox
 from edge_app.reid.own_track import OwnTrackGuard
 from edge_app.reid.settings import ReIDSettings
 from edge_app.reid.target_link import TrackLinker
@@ -51,14 +51,6 @@ def _visible(tracks) -> dict:
     counts: its reporting rule decides who is a person (SORT also reports unconfirmed
     tracks during the first ``min_hits`` frames of a run, so a target can be chosen at once)."""
     return {t.id: t for t in tracks if t.det_index is not None}
-
-
-@dataclass
-class _Box:
-    """A detection box where the evidence checks expect a track."""
-
-    box: np.ndarray
-    xyz: Optional[np.ndarray] = None
 
 
 class TargetStateMachine:
@@ -412,7 +404,7 @@ class TargetStateMachine:
             return None, True
         if boxes is not None:   # detections no track reports yet (a new track is tentative) count too
             reported = {tr.det_index for tr in vis.values()}
-            if any(ev.predicted_gate(_Box(b), t) for k, b in enumerate(boxes) if k not in reported):
+            if any(ev.predicted_gate(TrackBox(b), t) for k, b in enumerate(boxes) if k not in reported):
                 self._reject("handover_ambiguous")
                 return None, True
         if not free:

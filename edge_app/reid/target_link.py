@@ -31,14 +31,7 @@ from typing import Optional
 
 import numpy as np
 
-from edge_app.reid.evidence import _ground, at_border
-
-
-class _Box:
-    """A box where the evidence expects a track."""
-
-    def __init__(self, box):
-        self.box = box
+from edge_app.reid.evidence import TrackBox, _ground, at_border, at_side, reach_m
 
 
 def _dist(a: tuple, b: tuple) -> float:
@@ -87,23 +80,19 @@ class TrackLinker:
         if first is None or born is None or evidence.last_t is None:
             return False
         gap = first[0][0] - evidence.last_t
-        if not (0.0 < gap <= self.s.occluder_s and evidence.occluder(_Box(born), image_shape)):
+        if not (0.0 < gap <= self.s.occluder_s and evidence.occluder(TrackBox(born), image_shape)):
             return False
         if box is None or image_shape is None:
             return True
-        w = image_shape[1]
-        side = box[0] <= self.s.exit_margin * w or box[2] >= (1 - self.s.exit_margin) * w
-        return bool(side or evidence.occluder(_Box(np.asarray(box, np.float64)), image_shape))
-
-    def _reach(self, gap: float) -> float:
-        return self.s.gate_margin_m + self.s.max_speed_mps * max(gap, 0.0)
+        return at_side(box, image_shape, self.s.exit_margin) or \
+            evidence.occluder(TrackBox(np.asarray(box, np.float64)), image_shape)
 
     def births_in_reach(self, lost: tuple, own: set, excluded: set, window_s: float) -> list:
         """``[(id, first sighting)]`` of the tracks born after ``lost`` within its reach (module doc)."""
         t0 = lost[0]
         return [(i, s) for i, (s, edge) in self.first.items()
                 if i not in own and i not in excluded and not edge
-                and t0 < s[0] <= t0 + window_s and _dist(s, lost) <= self._reach(s[0] - t0)]
+                and t0 < s[0] <= t0 + window_s and _dist(s, lost) <= reach_m(self.s, s[0] - t0)]
 
     def candidate(self, lost: tuple, own: set, excluded: set, window_s: float, lifetime_s: float = 0.0) -> tuple:
         """``(track id or None, why)`` for the target last seen at ``lost`` (a sighting;
@@ -131,6 +120,6 @@ class TrackLinker:
         for i, (s, edge) in self.last.items():
             if i in own or i == tid or edge or not b[0] - window_s < s[0] < b[0]:
                 continue
-            if _dist(b, s) <= self._reach(b[0] - s[0]):
+            if _dist(b, s) <= reach_m(self.s, b[0] - s[0]):
                 return True
         return False

@@ -30,8 +30,15 @@ class BirthHint:
 
     def admits(self, boxes: np.ndarray) -> np.ndarray:
         """``[N]`` bool: the boxes ``[N, 4]`` (x1 y1 x2 y2) whose foot point lies within the reach."""
-        b = np.asarray(boxes, np.float64).reshape(-1, 4)
-        feet = np.stack([(b[:, 0] + b[:, 2]) / 2.0, b[:, 3]], axis=1)
-        px_per_m = ((b[:, 3] - b[:, 1]) + self.height_px) / 2.0 / self.person_height_m
-        dist = np.linalg.norm(feet - np.asarray(self.foot, np.float64), axis=1)
-        return dist <= self.reach_m * px_per_m
+        return feet_within(boxes, self.foot, self.height_px, self.reach_m, self.person_height_m)
+
+
+def feet_within(boxes, foot, height_px: float, reach_m: float, person_height_m: float) -> np.ndarray:
+    """``[N]`` bool: the boxes ``[N, 4]`` whose foot point (bottom centre) lies within ``reach_m``
+    metres of ``foot`` (x, y px) of a box ``height_px`` tall, the pixels per metre taken from the
+    two boxes' heights for people ``person_height_m`` tall."""
+    b = np.asarray(boxes, np.float64).reshape(-1, 4)
+    feet = np.stack([(b[:, 0] + b[:, 2]) / 2.0, b[:, 3]], axis=1)
+    px_per_m = ((b[:, 3] - b[:, 1]) + height_px) / 2.0 / person_height_m
+    dist = np.linalg.norm(feet - np.asarray(foot, np.float64), axis=1)
+    return dist <= reach_m * px_per_m
