@@ -142,7 +142,7 @@ def _thread_sched(tid) -> tuple:
         return 0.0, 0.0
 
 
-def _loop_work(cfg, models, emb):
+def loop_work(cfg, models, emb):
     """The emulated loop's step: the detector's onnxruntime run (when exported) + the embedder."""
     import cv2
 
@@ -242,7 +242,7 @@ def _busy_figures(st: dict, inside: list, main_reid_ms: list) -> dict:
 def main_loop_p95(cfg, models, emb, frames_per_block, blocks) -> dict:
     """Frame compute time of an emulated 5 Hz main loop: workers idle, busy without the idle
     gate, busy with it; blocks interleaved in one run."""
-    work = _loop_work(cfg, models, emb)
+    work = loop_work(cfg, models, emb)
     rng = np.random.default_rng(0)
     ms = {c: [] for c in LOOP_CONDITIONS}
     stats = {c: [] for c in LOOP_CONDITIONS}

@@ -31,9 +31,11 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
 
 from edge_app.config import load_config  # noqa: E402
 from edge_app.inference.embedder import Embedder  # noqa: E402
+from reid import loop_work, pct  # noqa: E402  (bench/reid.py: the same emulated step)
 
 TRAIN_LOOP = r"""
 import sys, time, numpy as np
@@ -56,10 +58,6 @@ while True:
     if dt < min_dt:
         time.sleep(min_dt - dt)
 """
-
-
-def pct(a, q):
-    return float(np.percentile(np.asarray(a, np.float64), q))
 
 
 def thread_sched() -> tuple:
@@ -128,34 +126,6 @@ class ProcessLoad:
         self.proc.wait(5.0)
 
 
-def frame_work_fn(cfg, models: Path):
-    """The emulated loop's step: the detector's onnxruntime run and the embedder on 4 boxes."""
-    import cv2
-
-    from edge_app.inference.manifest import load_manifest
-    from edge_app.inference.session import create_session
-    from export.weights import wheel_member
-
-    emb = Embedder(models, cfg.embedder, cfg.inference)
-    bgr = cv2.imdecode(np.frombuffer(wheel_member("ultralytics==8.4.190", "ultralytics/assets/bus.jpg",
-                                                  cfg.export.cache_dir), np.uint8), cv2.IMREAD_COLOR)
-    boxes = np.array([[50, 400, 245, 905], [220, 405, 345, 860], [665, 380, 810, 880], [0, 550, 70, 875]],
-                     np.float32)
-    det = None
-    if ("yolo11n-pose", "fp32") in {(m["name"], m["precision"]) for m in load_manifest(models)["models"]}:
-        det, _, _ = create_session(models, "yolo11n-pose", cfg.inference)
-        size = cfg.detector.imgsz
-        blob = cv2.resize(bgr, (size, size))[:, :, ::-1].transpose(2, 0, 1)[None].astype(np.float32) / 255.0
-        feed = {det.get_inputs()[0].name: np.ascontiguousarray(blob)}
-
-    def frame_work():
-        if det is not None:
-            det.run(None, feed)
-        return emb.embed(bgr, boxes, want_maps=True)
-
-    return frame_work
-
-
 CONDITIONS = {
     "idle": None,
     "sleep thread": ("thread", "sleep", 0),
@@ -168,7 +138,7 @@ CONDITIONS = {
 
 
 def run(cfg, models: Path, frames: int, blocks: int) -> dict:
-    work = frame_work_fn(cfg, models)
+    work = loop_work(cfg, models, Embedder(models, cfg.embedder, cfg.inference))[0]
     for _ in range(5):
         work()
     hz = cfg.reid.workers.max_train_hz
